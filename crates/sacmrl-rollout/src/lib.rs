@@ -1,0 +1,583 @@
+//! The rollout-worker role: a batch of environments (`sacmrl-sim`) stepped with the pure-Rust
+//! policy (`sacmrl-infer`), organised as RL² meta-rollouts — K episodes of one task with the
+//! recurrent state carried across episode boundaries and reset only at the start of a task —
+//! and cut into trajectory chunks for the learner.
+//!
+//! Design decisions:
+//! - No libtorch, no async: the worker is a plain struct that a thread, a process or a test
+//!   drives step by step; tasks come from a [`TaskSupplier`] (the scheduler role in process, a
+//!   gRPC client later).
+//! - Everything the learner needs to recompute the loss travels with a chunk: observations, the
+//!   RL² inputs (previous action, reward, done), communication masks, the acting mask, actions,
+//!   behaviour log-probs and values, rewards, per-vessel done flags, the policy version and the
+//!   recurrent state at the chunk's first step (for truncated BPTT).
+//! - A slot whose vessel is not acting (finished, scripted, empty) keeps its recurrent state
+//!   unchanged; the learner applies the same rule, so both sides see the same hidden states.
+//! - A meta-rollout is delivered whole (all its chunks in one [`MetaRollout`]), so nothing
+//!   partial ever reaches the learner.
+
+use std::sync::Arc;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use sacmrl_infer::{InferError, Policy, PolicyWeights, StepInputs, StepOutputs, greedy_action, sample_action};
+use sacmrl_scheduler::{SchedulerError, TaskSpec};
+use sacmrl_sim::{BatchEnv, EnvConfig, EpisodeSummary, Scenario, ScenarioSource, SimError, StepOutput};
+
+/// Errors of the rollout role.
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Infer(#[from] InferError),
+    #[error(transparent)]
+    Scheduler(#[from] SchedulerError),
+    #[error("policy obs_dim {policy} does not match the environment's {env}")]
+    ObsDim { policy: usize, env: usize },
+    #[error("worker config field `{field}`: {message}")]
+    Config { field: &'static str, message: String },
+}
+
+/// How acting vessels choose among the five rudder commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionSelection {
+    /// Draw from the policy's categorical distribution (training).
+    Sample,
+    /// The most likely action (evaluation).
+    Greedy,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkerConfig {
+    /// Environments stepped per call. Default 16.
+    #[serde(default = "default_n_envs")]
+    pub n_envs: usize,
+    /// Steps per trajectory chunk (the truncated-BPTT window). Default 32.
+    #[serde(default = "default_chunk_steps")]
+    pub chunk_steps: usize,
+    /// Vessels within this distance exchange thoughts (ATOC communication). Default 2000 m.
+    #[serde(default = "default_comm_range_m")]
+    pub comm_range_m: f64,
+    /// Default `sample`.
+    #[serde(default = "default_action_selection")]
+    pub action_selection: ActionSelection,
+}
+
+fn default_n_envs() -> usize {
+    16
+}
+fn default_chunk_steps() -> usize {
+    32
+}
+fn default_comm_range_m() -> f64 {
+    2000.0
+}
+fn default_action_selection() -> ActionSelection {
+    ActionSelection::Sample
+}
+
+impl Default for WorkerConfig {
+    fn default() -> Self {
+        Self {
+            n_envs: default_n_envs(),
+            chunk_steps: default_chunk_steps(),
+            comm_range_m: default_comm_range_m(),
+            action_selection: default_action_selection(),
+        }
+    }
+}
+
+/// `steps` consecutive decision steps of one meta-rollout, for all `n_vessels` slots.
+/// Layouts are row-major, step outermost: `[S, V]`, `[S, V, obs_dim]`, `[S, V, V]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryChunk {
+    pub task_id: u64,
+    pub chunk_index: u32,
+    /// The oldest policy version that chose an action in this chunk.
+    pub policy_version: u64,
+    pub steps: usize,
+    pub n_vessels: usize,
+    pub obs_dim: usize,
+    pub hidden: usize,
+    /// `[V, hidden]`: recurrent state before the chunk's first step.
+    pub h0: Vec<f32>,
+    pub obs: Vec<f32>,
+    pub prev_action: Vec<i64>,
+    pub prev_reward: Vec<f32>,
+    pub prev_done: Vec<f32>,
+    pub comm_mask: Vec<f32>,
+    /// 1 where the slot is a policy vessel choosing an action at this step.
+    pub active: Vec<f32>,
+    pub action: Vec<i64>,
+    pub behaviour_log_prob: Vec<f32>,
+    pub behaviour_value: Vec<f32>,
+    pub reward: Vec<f32>,
+    /// 1 where the slot's vessel finished its episode at this step.
+    pub done: Vec<f32>,
+}
+
+/// One finished meta-rollout (K episodes of one task), delivered whole.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetaRollout {
+    pub task_id: u64,
+    pub importance_weight: f64,
+    pub z: Vec<f64>,
+    pub from_nominal: bool,
+    /// R_{i,m}: the sum over the K episodes of the mean return of the policy vessels.
+    pub meta_return: f64,
+    pub episodes: Vec<EpisodeSummary>,
+    pub chunks: Vec<TrajectoryChunk>,
+    /// Decision steps of acting policy vessels.
+    pub agent_steps: u64,
+    /// Steps of all vessels (what the simulator did).
+    pub vessel_steps: u64,
+    /// The newest policy version that acted in it.
+    pub newest_policy_version: u64,
+}
+
+/// Where a worker gets its next task.
+pub trait TaskSupplier {
+    fn next_task(&mut self) -> Result<TaskSpec, RolloutError>;
+}
+
+/// The recording of one environment's current meta-rollout.
+#[derive(Debug, Default)]
+struct Recording {
+    steps: usize,
+    h_at_chunk_start: Vec<Vec<f32>>,
+    obs: Vec<f32>,
+    prev_action: Vec<i64>,
+    prev_reward: Vec<f32>,
+    prev_done: Vec<f32>,
+    comm_mask: Vec<f32>,
+    active: Vec<f32>,
+    action: Vec<i64>,
+    log_prob: Vec<f32>,
+    value: Vec<f32>,
+    reward: Vec<f32>,
+    done: Vec<f32>,
+    versions: Vec<u64>,
+    vessel_steps: u64,
+}
+
+#[derive(Debug)]
+struct EnvState {
+    task: TaskSpec,
+    episode_in_task: u32,
+    episodes: Vec<EpisodeSummary>,
+    recording: Recording,
+    /// Set by the scenario source when the task's last episode ended and a new task began.
+    next_task: Option<TaskSpec>,
+}
+
+/// The scenario source the environment calls on episode ends: the same task until its K
+/// episodes are done, then the supplier's next task.
+struct MetaSource<'a> {
+    states: &'a mut [EnvState],
+    supplier: &'a mut dyn TaskSupplier,
+    error: Option<RolloutError>,
+}
+
+impl ScenarioSource for MetaSource<'_> {
+    fn next_scenario(&mut self, env_index: usize) -> Arc<Scenario> {
+        let st = &mut self.states[env_index];
+        st.episode_in_task += 1;
+        if st.episode_in_task < st.task.episodes {
+            return st.task.scenario.clone();
+        }
+        match self.supplier.next_task() {
+            Ok(task) => {
+                let scenario = task.scenario.clone();
+                st.next_task = Some(task);
+                scenario
+            }
+            Err(e) => {
+                // Keep the environment consistent; the error is returned after the step.
+                self.error.get_or_insert(e);
+                st.task.scenario.clone()
+            }
+        }
+    }
+}
+
+/// The rollout worker.
+#[derive(Debug)]
+pub struct RolloutWorker {
+    config: WorkerConfig,
+    env: BatchEnv,
+    policy: Policy,
+    policy_out: StepOutputs,
+    env_out: StepOutput,
+    rng: ChaCha8Rng,
+    states: Vec<EnvState>,
+    n_vessels: usize,
+    hidden: usize,
+    h: Vec<f32>,
+    h_next: Vec<f32>,
+    prev_action: Vec<i64>,
+    prev_reward: Vec<f32>,
+    prev_done: Vec<f32>,
+    comm_mask: Vec<f32>,
+    actions: Vec<u8>,
+    chosen: Vec<i64>,
+    log_prob: Vec<f32>,
+}
+
+impl RolloutWorker {
+    /// A worker with `config.n_envs` environments of `max_vessels` slots, each starting a task
+    /// from `supplier`.
+    pub fn new(
+        config: WorkerConfig,
+        env_config: EnvConfig,
+        max_vessels: usize,
+        weights: &PolicyWeights,
+        seed: u64,
+        supplier: &mut dyn TaskSupplier,
+    ) -> Result<Self, RolloutError> {
+        if config.n_envs == 0 {
+            return Err(RolloutError::Config { field: "n_envs", message: "must be ≥ 1".into() });
+        }
+        if config.chunk_steps == 0 {
+            return Err(RolloutError::Config { field: "chunk_steps", message: "must be ≥ 1".into() });
+        }
+        let policy = Policy::new(weights)?;
+        let obs_dim = env_config.obs_dim();
+        if policy.config().obs_dim != obs_dim {
+            return Err(RolloutError::ObsDim { policy: policy.config().obs_dim, env: obs_dim });
+        }
+        let mut tasks = Vec::with_capacity(config.n_envs);
+        for _ in 0..config.n_envs {
+            tasks.push(supplier.next_task()?);
+        }
+        let mut env = BatchEnv::new(env_config, config.n_envs, max_vessels, tasks[0].scenario.clone())?;
+        for (e, t) in tasks.iter().enumerate() {
+            env.reset_env(e, t.scenario.clone())?;
+        }
+        let env_out = env.new_output();
+        let hidden = policy.config().gru_hidden;
+        let n_slots = config.n_envs * max_vessels;
+        let states = tasks
+            .into_iter()
+            .map(|task| EnvState { task, episode_in_task: 0, episodes: Vec::new(), recording: Recording::default(), next_task: None })
+            .collect();
+        Ok(Self {
+            config,
+            env,
+            policy,
+            policy_out: StepOutputs::new(),
+            env_out,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            states,
+            n_vessels: max_vessels,
+            hidden,
+            h: vec![0.0; n_slots * hidden],
+            h_next: vec![0.0; n_slots * hidden],
+            prev_action: vec![-1; n_slots],
+            prev_reward: vec![0.0; n_slots],
+            prev_done: vec![0.0; n_slots],
+            comm_mask: vec![0.0; n_slots * max_vessels],
+            actions: vec![2; n_slots],
+            chosen: vec![2; n_slots],
+            log_prob: vec![0.0; n_slots],
+        })
+    }
+
+    /// Replaces the behaviour policy (takes effect at the next step).
+    pub fn set_policy(&mut self, weights: &PolicyWeights) -> Result<(), RolloutError> {
+        let policy = Policy::new(weights)?;
+        if policy.config() != self.policy.config() {
+            return Err(RolloutError::Config { field: "policy", message: "new weights have a different model config".into() });
+        }
+        self.policy = policy;
+        Ok(())
+    }
+
+    pub fn policy_version(&self) -> u64 {
+        self.policy.policy_version()
+    }
+
+    pub fn n_envs(&self) -> usize {
+        self.config.n_envs
+    }
+
+    fn write_comm_mask(&mut self) {
+        let v_n = self.n_vessels;
+        let r2 = self.config.comm_range_m * self.config.comm_range_m;
+        self.comm_mask.fill(0.0);
+        for e in 0..self.config.n_envs {
+            let nv = self.env.n_vessels(e);
+            for i in 0..nv {
+                let a = self.env.vessel(e, i);
+                for j in 0..nv {
+                    if i == j || !self.env.interacting(e, j) {
+                        continue;
+                    }
+                    let b = self.env.vessel(e, j);
+                    let d2 = (a.x_m - b.x_m).powi(2) + (a.y_m - b.y_m).powi(2);
+                    if d2 <= r2 {
+                        self.comm_mask[(e * v_n + i) * v_n + j] = 1.0;
+                    }
+                }
+            }
+        }
+    }
+
+    /// One decision step of every environment; returns the meta-rollouts that finished.
+    pub fn step(&mut self, supplier: &mut dyn TaskSupplier) -> Result<Vec<MetaRollout>, RolloutError> {
+        let v_n = self.n_vessels;
+        let h_dim = self.hidden;
+        let obs_dim = self.env.obs_dim();
+        let n_envs = self.config.n_envs;
+        self.write_comm_mask();
+        let inputs = StepInputs {
+            n_envs,
+            n_vessels: v_n,
+            obs: &self.env_out.obs,
+            prev_action: &self.prev_action,
+            prev_reward: &self.prev_reward,
+            prev_done: &self.prev_done,
+            comm_mask: &self.comm_mask,
+        };
+        self.policy.forward_step(&inputs, &self.h, &mut self.policy_out)?;
+        let n_actions = self.policy.config().n_actions;
+        let version = self.policy.policy_version();
+        let greedy = self.config.action_selection == ActionSelection::Greedy;
+        for slot in 0..n_envs * v_n {
+            if self.env_out.agent_active[slot] {
+                let logits = &self.policy_out.logits()[slot * n_actions..(slot + 1) * n_actions];
+                let (a, lp) = if greedy { greedy_action(logits) } else { sample_action(logits, &mut self.rng) };
+                self.actions[slot] = a as u8;
+                self.chosen[slot] = a as i64;
+                self.log_prob[slot] = lp;
+            } else {
+                self.actions[slot] = 2;
+                self.chosen[slot] = 0;
+                self.log_prob[slot] = 0.0;
+            }
+        }
+        // Record the pre-step half of the transition.
+        let chunk_steps = self.config.chunk_steps;
+        for e in 0..n_envs {
+            let rec = &mut self.states[e].recording;
+            let slots = e * v_n..(e + 1) * v_n;
+            if rec.steps % chunk_steps == 0 {
+                rec.h_at_chunk_start.push(self.h[slots.start * h_dim..slots.end * h_dim].to_vec());
+            }
+            rec.obs.extend_from_slice(&self.env_out.obs[slots.start * obs_dim..slots.end * obs_dim]);
+            rec.prev_action.extend_from_slice(&self.prev_action[slots.clone()]);
+            rec.prev_reward.extend_from_slice(&self.prev_reward[slots.clone()]);
+            rec.prev_done.extend_from_slice(&self.prev_done[slots.clone()]);
+            rec.comm_mask.extend_from_slice(&self.comm_mask[slots.start * v_n..slots.end * v_n]);
+            rec.active.extend(self.env_out.agent_active[slots.clone()].iter().map(|&a| if a { 1.0 } else { 0.0 }));
+            rec.action.extend_from_slice(&self.chosen[slots.clone()]);
+            rec.log_prob.extend_from_slice(&self.log_prob[slots.clone()]);
+            rec.value.extend_from_slice(&self.policy_out.value()[slots.clone()]);
+            rec.versions.push(version);
+            rec.steps += 1;
+        }
+        // Recurrent state: acting slots advance, the others keep theirs.
+        self.h_next.copy_from_slice(self.policy_out.h_next());
+        for slot in 0..n_envs * v_n {
+            if self.env_out.agent_active[slot] {
+                self.h[slot * h_dim..(slot + 1) * h_dim].copy_from_slice(&self.h_next[slot * h_dim..(slot + 1) * h_dim]);
+            }
+        }
+        let acted: Vec<bool> = self.env_out.agent_active.clone();
+
+        // Step the environments; episode ends call the meta source.
+        let mut source = MetaSource { states: &mut self.states, supplier, error: None };
+        self.env.step(&self.actions, &mut self.env_out, Some(&mut source))?;
+        if let Some(e) = source.error.take() {
+            return Err(e);
+        }
+
+        // Post-step half: rewards, dones, RL² inputs, finished meta-rollouts.
+        let mut finished = Vec::new();
+        for summary in self.env_out.finished.drain(..) {
+            let e = summary.env_index;
+            self.states[e].recording.vessel_steps += summary.vessels.iter().map(|v| u64::from(v.steps)).sum::<u64>();
+            self.states[e].episodes.push(summary);
+        }
+        for e in 0..n_envs {
+            for v in 0..v_n {
+                let slot = e * v_n + v;
+                let (r, d) = if acted[slot] {
+                    (self.env_out.reward[slot], if self.env_out.vessel_done[slot] { 1.0 } else { 0.0 })
+                } else {
+                    (0.0, 0.0)
+                };
+                let rec = &mut self.states[e].recording;
+                rec.reward.push(r);
+                rec.done.push(d);
+                if acted[slot] {
+                    self.prev_action[slot] = self.chosen[slot];
+                    self.prev_reward[slot] = r;
+                    self.prev_done[slot] = d;
+                }
+            }
+            if let Some(next) = self.states[e].next_task.take() {
+                let st = &mut self.states[e];
+                let old_task = std::mem::replace(&mut st.task, next);
+                let recording = std::mem::take(&mut st.recording);
+                let episodes = std::mem::take(&mut st.episodes);
+                st.episode_in_task = 0;
+                finished.push(finish_meta_rollout(old_task, recording, episodes, v_n, obs_dim, h_dim, chunk_steps));
+                // A new task starts with a fresh recurrent state and no previous step.
+                let slots = e * v_n..(e + 1) * v_n;
+                self.h[slots.start * h_dim..slots.end * h_dim].fill(0.0);
+                self.prev_action[slots.clone()].fill(-1);
+                self.prev_reward[slots.clone()].fill(0.0);
+                self.prev_done[slots].fill(0.0);
+            }
+        }
+        Ok(finished)
+    }
+}
+
+fn finish_meta_rollout(
+    task: TaskSpec,
+    rec: Recording,
+    episodes: Vec<EpisodeSummary>,
+    v_n: usize,
+    obs_dim: usize,
+    hidden: usize,
+    chunk_steps: usize,
+) -> MetaRollout {
+    let meta_return = episodes
+        .iter()
+        .map(|ep| {
+            let agents: Vec<f64> = ep.vessels.iter().filter(|v| v.is_agent).map(|v| v.episode_return).collect();
+            if agents.is_empty() { 0.0 } else { agents.iter().sum::<f64>() / agents.len() as f64 }
+        })
+        .sum();
+    let agent_steps = rec.active.iter().filter(|&&a| a > 0.5).count() as u64;
+    let mut chunks = Vec::new();
+    let mut start = 0;
+    let mut index = 0u32;
+    while start < rec.steps {
+        let end = (start + chunk_steps).min(rec.steps);
+        let sv = start * v_n..end * v_n;
+        chunks.push(TrajectoryChunk {
+            task_id: task.task_id,
+            chunk_index: index,
+            policy_version: rec.versions[start..end].iter().copied().min().unwrap_or(0),
+            steps: end - start,
+            n_vessels: v_n,
+            obs_dim,
+            hidden,
+            h0: rec.h_at_chunk_start[index as usize].clone(),
+            obs: rec.obs[start * v_n * obs_dim..end * v_n * obs_dim].to_vec(),
+            prev_action: rec.prev_action[sv.clone()].to_vec(),
+            prev_reward: rec.prev_reward[sv.clone()].to_vec(),
+            prev_done: rec.prev_done[sv.clone()].to_vec(),
+            comm_mask: rec.comm_mask[start * v_n * v_n..end * v_n * v_n].to_vec(),
+            active: rec.active[sv.clone()].to_vec(),
+            action: rec.action[sv.clone()].to_vec(),
+            behaviour_log_prob: rec.log_prob[sv.clone()].to_vec(),
+            behaviour_value: rec.value[sv.clone()].to_vec(),
+            reward: rec.reward[sv.clone()].to_vec(),
+            done: rec.done[sv].to_vec(),
+        });
+        start = end;
+        index += 1;
+    }
+    MetaRollout {
+        task_id: task.task_id,
+        importance_weight: task.importance_weight,
+        z: task.z,
+        from_nominal: task.from_nominal,
+        meta_return,
+        episodes,
+        chunks,
+        agent_steps,
+        vessel_steps: rec.vessel_steps,
+        newest_policy_version: rec.versions.iter().copied().max().unwrap_or(0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sacmrl_infer::ModelConfig;
+    use sacmrl_scheduler::{Scheduler, TaskConfig};
+
+    struct Sched(Scheduler);
+    impl TaskSupplier for Sched {
+        fn next_task(&mut self) -> Result<TaskSpec, RolloutError> {
+            Ok(self.0.lease(0)?)
+        }
+    }
+
+    fn setup(episodes: u32) -> (RolloutWorker, Sched) {
+        let env = EnvConfig::default();
+        let config = TaskConfig { generator: "water-area-a".into(), episodes_per_task: episodes, fixed_z: Default::default() };
+        let sched = Scheduler::new(config, &toml::Table::new(), env.clone(), 1).unwrap();
+        let max_v = sched.max_vessels();
+        let mut sched = Sched(sched);
+        let model = ModelConfig::with_defaults(env.obs_dim());
+        let weights = PolicyWeights::random_uniform(model, 0, 0.1, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let cfg = WorkerConfig { n_envs: 4, chunk_steps: 16, ..WorkerConfig::default() };
+        let worker = RolloutWorker::new(cfg, env, max_v, &weights, 9, &mut sched).unwrap();
+        (worker, sched)
+    }
+
+    #[test]
+    fn meta_rollouts_have_k_episodes_and_consistent_chunks() {
+        let (mut worker, mut sched) = setup(2);
+        let mut done = Vec::new();
+        for _ in 0..3000 {
+            done.extend(worker.step(&mut sched).unwrap());
+            if done.len() >= 4 {
+                break;
+            }
+        }
+        assert!(done.len() >= 4, "meta-rollouts finished: {}", done.len());
+        for m in &done {
+            assert_eq!(m.episodes.len(), 2);
+            let total_steps: usize = m.chunks.iter().map(|c| c.steps).sum();
+            assert_eq!(total_steps as u32, m.episodes.iter().map(|e| e.steps).sum::<u32>());
+            for (i, c) in m.chunks.iter().enumerate() {
+                assert_eq!(c.chunk_index as usize, i);
+                assert!(c.steps <= 16);
+                assert_eq!(c.obs.len(), c.steps * c.n_vessels * c.obs_dim);
+                assert_eq!(c.comm_mask.len(), c.steps * c.n_vessels * c.n_vessels);
+                assert_eq!(c.h0.len(), c.n_vessels * c.hidden);
+                for k in 0..c.steps * c.n_vessels {
+                    if c.active[k] == 0.0 {
+                        assert_eq!(c.reward[k], 0.0);
+                    } else {
+                        assert!((0..5).contains(&c.action[k]));
+                        assert!(c.behaviour_log_prob[k] <= 0.0);
+                    }
+                }
+            }
+            // A meta-rollout starts with no previous action and a zero recurrent state.
+            let first = &m.chunks[0];
+            assert!(first.prev_action[..first.n_vessels].iter().all(|&a| a == -1));
+            assert!(first.h0.iter().all(|&h| h == 0.0));
+            // The per-episode returns add up to the recorded rewards.
+            let rewards: f64 = m.chunks.iter().flat_map(|c| c.reward.iter()).map(|&r| f64::from(r)).sum();
+            let agent_returns: f64 =
+                m.episodes.iter().flat_map(|e| e.vessels.iter()).filter(|v| v.is_agent).map(|v| v.episode_return).sum();
+            assert!((rewards - agent_returns).abs() < 1e-2 * (1.0 + agent_returns.abs()), "{rewards} vs {agent_returns}");
+        }
+    }
+
+    #[test]
+    fn same_seed_gives_the_same_meta_rollouts() {
+        let run = || {
+            let (mut worker, mut sched) = setup(1);
+            let mut done = Vec::new();
+            while done.len() < 3 {
+                done.extend(worker.step(&mut sched).unwrap());
+            }
+            done
+        };
+        assert_eq!(run(), run());
+    }
+}

@@ -1,0 +1,339 @@
+//! The scheduler role: it hosts the task distribution D_φ (TSHR, `sacmrl-tshr`) over the free
+//! dimensions of a scenario generator's z, turns draws into tasks (id, z, scenario, importance
+//! weight), keeps the leases of the tasks in flight and takes their outcomes keyed by task id.
+//!
+//! Design decisions:
+//! - Synchronous and clock-free: deadlines are passed in as `u64` milliseconds by the caller,
+//!   so the in-process trainer, the gRPC service and tests drive it alike.
+//! - Dimensions of z can be fixed by name (`fixed_z`): TSHR then runs over the free dimensions
+//!   only, so importance weights stay exact (a fixed dimension has no proposal to correct for).
+//! - A task's scenario seed is derived from the run seed and the task id, so a task is the same
+//!   scenario wherever and whenever it runs (a re-issued lease replays the same scenario).
+//!
+//! Non-goals: transport, persistence files (the state is serde; services write it), metrics.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use sacmrl_sim::generators::{self, ScenarioGenerator};
+use sacmrl_sim::{EnvConfig, Scenario, SimError};
+use sacmrl_tshr::{ReportOutcome, TaskId, TshrConfig, TshrError, TshrSampler, TshrState};
+
+/// Errors of the scheduler role.
+#[derive(Debug, thiserror::Error)]
+pub enum SchedulerError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Tshr(#[from] TshrError),
+    #[error("task config field `{field}`: {message}")]
+    Config { field: String, message: String },
+    #[error("task {task_id} is not leased (unknown, already reported or forgotten)")]
+    NotLeased { task_id: u64 },
+}
+
+/// Where tasks come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// A generator of `sacmrl_sim::generators` (`water-area-a`, `high-risk`).
+    pub generator: String,
+    /// K: episodes per meta-rollout on the same task (the recurrent state carries across them).
+    /// Default 2.
+    #[serde(default = "default_episodes_per_task")]
+    pub episodes_per_task: u32,
+    /// Dimensions of z held fixed, by name (see `sacmrl scenario generators`), values in [0,1].
+    #[serde(default)]
+    pub fixed_z: BTreeMap<String, f64>,
+}
+
+fn default_episodes_per_task() -> u32 {
+    2
+}
+
+/// A task handed to a worker: what to run and how to weight it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskSpec {
+    pub task_id: u64,
+    /// The full z (fixed dimensions included).
+    pub z: Vec<f64>,
+    /// p_φ0(z) / q(z) of the free dimensions, fixed when the task was drawn.
+    pub importance_weight: f64,
+    pub from_nominal: bool,
+    /// The CEM round the task was drawn in.
+    pub round: u64,
+    pub scenario: Arc<Scenario>,
+    /// K of the meta-rollout.
+    pub episodes: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Lease {
+    task_id: u64,
+    deadline_ms: u64,
+}
+
+/// Serialisable state of the scheduler (the sampler and the leases).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SchedulerState {
+    pub sampler: TshrState,
+    leases: Vec<Lease>,
+    pub completed: u64,
+    pub expired: u64,
+}
+
+/// Counters for status and metrics.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SchedulerStats {
+    pub round: u64,
+    pub phi: Vec<f64>,
+    pub free_dims: Vec<String>,
+    pub outstanding: usize,
+    pub issued: u64,
+    pub completed: u64,
+    pub expired: u64,
+}
+
+/// The scheduler role.
+pub struct Scheduler {
+    config: TaskConfig,
+    env: EnvConfig,
+    generator: Box<dyn ScenarioGenerator>,
+    /// For each z dimension: `Some(v)` when fixed.
+    fixed: Vec<Option<f64>>,
+    sampler: TshrSampler,
+    seed: u64,
+    leases: BTreeMap<u64, Lease>,
+    issued: u64,
+    completed: u64,
+    expired: u64,
+}
+
+impl std::fmt::Debug for Scheduler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Scheduler")
+            .field("generator", &self.generator.name())
+            .field("round", &self.sampler.round())
+            .field("leases", &self.leases.len())
+            .finish()
+    }
+}
+
+/// SplitMix64: a fixed, documented mix of (seed, task id) into a scenario seed.
+fn mix_seed(seed: u64, task_id: u64) -> u64 {
+    let mut z = seed ^ task_id.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl Scheduler {
+    /// `sampler` is the `[sampler]` table of a training config without `dims` (filled in here
+    /// from the generator's free dimensions).
+    pub fn new(config: TaskConfig, sampler: &toml::Table, env: EnvConfig, seed: u64) -> Result<Self, SchedulerError> {
+        let generator = generators::by_name(&config.generator)?;
+        if config.episodes_per_task == 0 {
+            return Err(SchedulerError::Config { field: "episodes_per_task".into(), message: "must be ≥ 1".into() });
+        }
+        let dims = generator.dims();
+        let mut fixed = vec![None; dims.len()];
+        for (name, &value) in &config.fixed_z {
+            let Some(i) = dims.iter().position(|d| d.name == name) else {
+                return Err(SchedulerError::Config {
+                    field: format!("fixed_z.{name}"),
+                    message: format!(
+                        "generator `{}` has no dimension `{name}` (dimensions: {})",
+                        config.generator,
+                        dims.iter().map(|d| d.name).collect::<Vec<_>>().join(", ")
+                    ),
+                });
+            };
+            if !(0.0..=1.0).contains(&value) {
+                return Err(SchedulerError::Config { field: format!("fixed_z.{name}"), message: format!("{value} is outside [0, 1]") });
+            }
+            fixed[i] = Some(value);
+        }
+        let free = fixed.iter().filter(|f| f.is_none()).count().max(1);
+        let mut table = sampler.clone();
+        if table.contains_key("dims") {
+            return Err(SchedulerError::Config {
+                field: "sampler.dims".into(),
+                message: "is set from the generator's free dimensions; remove it".into(),
+            });
+        }
+        table.insert("dims".into(), toml::Value::Integer(free as i64));
+        let tshr_config: TshrConfig = table
+            .try_into()
+            .map_err(|e: toml::de::Error| SchedulerError::Config { field: "sampler".into(), message: e.to_string() })?;
+        let sampler = TshrSampler::new(tshr_config, seed)?;
+        Ok(Self { config, env, generator, fixed, sampler, seed, leases: BTreeMap::new(), issued: 0, completed: 0, expired: 0 })
+    }
+
+    pub fn generator(&self) -> &dyn ScenarioGenerator {
+        self.generator.as_ref()
+    }
+
+    /// The most vessels any task can have (for sizing worker batches).
+    pub fn max_vessels(&self) -> usize {
+        self.generator.max_vessels()
+    }
+
+    fn full_z(&self, free_z: &[f64]) -> Vec<f64> {
+        let mut it = free_z.iter();
+        self.fixed.iter().map(|f| f.unwrap_or_else(|| *it.next().unwrap_or(&0.5))).collect()
+    }
+
+    fn spec(&self, task: &sacmrl_tshr::Task) -> Result<TaskSpec, SchedulerError> {
+        let z = self.full_z(&task.z);
+        let scenario = self.generator.generate(&z, mix_seed(self.seed, task.id.0), &self.env)?;
+        Ok(TaskSpec {
+            task_id: task.id.0,
+            z,
+            importance_weight: task.importance_weight,
+            from_nominal: task.from_nominal,
+            round: task.round,
+            scenario: Arc::new(scenario),
+            episodes: self.config.episodes_per_task,
+        })
+    }
+
+    /// Draws a new task and leases it until `deadline_ms`.
+    pub fn lease(&mut self, deadline_ms: u64) -> Result<TaskSpec, SchedulerError> {
+        let task = self.sampler.draw_task();
+        let spec = self.spec(&task)?;
+        self.leases.insert(task.id.0, Lease { task_id: task.id.0, deadline_ms });
+        self.issued += 1;
+        Ok(spec)
+    }
+
+    /// Takes the outcome (meta-rollout return) of a leased task, once.
+    pub fn report(&mut self, task_id: u64, score: f64) -> Result<ReportOutcome, SchedulerError> {
+        if !self.leases.contains_key(&task_id) {
+            return Err(SchedulerError::NotLeased { task_id });
+        }
+        let outcome = self.sampler.report(TaskId(task_id), score)?;
+        self.leases.remove(&task_id);
+        self.completed += 1;
+        Ok(outcome)
+    }
+
+    /// Leases whose deadline passed at `now_ms`: they are re-issued (same task id, same
+    /// scenario, same weight) with the new deadline, and returned for the caller to hand out.
+    pub fn reissue_expired(&mut self, now_ms: u64, new_deadline_ms: u64) -> Result<Vec<TaskSpec>, SchedulerError> {
+        let expired: Vec<u64> = self.leases.values().filter(|l| l.deadline_ms <= now_ms).map(|l| l.task_id).collect();
+        let mut specs = Vec::with_capacity(expired.len());
+        for id in expired {
+            let task = self.sampler.outstanding_task(TaskId(id)).ok_or(SchedulerError::NotLeased { task_id: id })?;
+            specs.push(self.spec(&task)?);
+            self.leases.insert(id, Lease { task_id: id, deadline_ms: new_deadline_ms });
+            self.expired += 1;
+        }
+        Ok(specs)
+    }
+
+    pub fn stats(&self) -> SchedulerStats {
+        let dims = self.generator.dims();
+        SchedulerStats {
+            round: self.sampler.round(),
+            phi: self.sampler.phi().to_vec(),
+            free_dims: dims.iter().zip(&self.fixed).filter(|(_, f)| f.is_none()).map(|(d, _)| d.name.to_string()).collect(),
+            outstanding: self.leases.len(),
+            issued: self.issued,
+            completed: self.completed,
+            expired: self.expired,
+        }
+    }
+
+    pub fn state(&self) -> SchedulerState {
+        SchedulerState {
+            sampler: self.sampler.state(),
+            leases: self.leases.values().cloned().collect(),
+            completed: self.completed,
+            expired: self.expired,
+        }
+    }
+
+    /// Continues from a saved state (same task config and seed as the run that saved it).
+    pub fn restore(&mut self, state: SchedulerState) -> Result<(), SchedulerError> {
+        self.sampler = TshrSampler::from_state(state.sampler)?;
+        self.leases = state.leases.into_iter().map(|l| (l.task_id, l)).collect();
+        self.completed = state.completed;
+        self.expired = state.expired;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scheduler(mode: &str, fixed: &[(&str, f64)]) -> Scheduler {
+        let config = TaskConfig {
+            generator: "water-area-a".into(),
+            episodes_per_task: 2,
+            fixed_z: fixed.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        };
+        let sampler: toml::Table = toml::from_str(&format!("mode = \"{mode}\"\nbatch_size = 8")).unwrap();
+        Scheduler::new(config, &sampler, EnvConfig::default(), 3).unwrap()
+    }
+
+    #[test]
+    fn leases_are_reported_once_and_keyed_by_id() {
+        let mut s = scheduler("cem", &[]);
+        let a = s.lease(100).unwrap();
+        let b = s.lease(100).unwrap();
+        assert_ne!(a.task_id, b.task_id);
+        s.report(b.task_id, -3.0).unwrap();
+        assert!(matches!(s.report(b.task_id, -3.0), Err(SchedulerError::NotLeased { .. })));
+        assert!(matches!(s.report(999, 1.0), Err(SchedulerError::NotLeased { .. })));
+        s.report(a.task_id, 1.0).unwrap();
+        assert_eq!(s.stats().completed, 2);
+    }
+
+    #[test]
+    fn fixed_dimensions_are_held_and_excluded_from_the_sampler() {
+        let dims = generators::by_name("water-area-a").unwrap().dims().to_vec();
+        let name = dims[0].name;
+        let mut s = scheduler("cem", &[(name, 0.25)]);
+        for _ in 0..5 {
+            let t = s.lease(0).unwrap();
+            assert_eq!(t.z[0], 0.25);
+            assert_eq!(t.z.len(), dims.len());
+        }
+        assert_eq!(s.stats().phi.len(), dims.len() - 1);
+        let config = TaskConfig { generator: "water-area-a".into(), episodes_per_task: 1, fixed_z: [("nope".to_string(), 0.1)].into() };
+        let err = Scheduler::new(config, &toml::Table::new(), EnvConfig::default(), 1).unwrap_err().to_string();
+        assert!(err.contains("fixed_z.nope"), "{err}");
+    }
+
+    #[test]
+    fn expired_leases_are_reissued_with_the_same_scenario() {
+        let mut s = scheduler("uniform", &[]);
+        let a = s.lease(10).unwrap();
+        let _b = s.lease(1000).unwrap();
+        let again = s.reissue_expired(50, 500).unwrap();
+        assert_eq!(again.len(), 1);
+        assert_eq!(again[0].task_id, a.task_id);
+        assert_eq!(again[0].scenario, a.scenario);
+        assert_eq!(again[0].importance_weight, a.importance_weight);
+        assert_eq!(s.stats().expired, 1);
+        s.report(a.task_id, 0.0).unwrap();
+    }
+
+    #[test]
+    fn state_round_trip_continues_identically() {
+        let mut s = scheduler("cem", &[]);
+        for i in 0..12 {
+            let t = s.lease(0).unwrap();
+            s.report(t.task_id, -(i as f64)).unwrap();
+        }
+        let state = s.state();
+        let mut restored = scheduler("cem", &[]);
+        restored.restore(state).unwrap();
+        let (x, y) = (s.lease(0).unwrap(), restored.lease(0).unwrap());
+        assert_eq!(x, y);
+        assert_eq!(s.stats().round, restored.stats().round);
+    }
+}

@@ -1,0 +1,120 @@
+//! The observation vector of one vessel: the paper's Eq. 2 plus what a policy needs to avoid
+//! obstacles and moving ships. Fixed size, own-frame, normalised, with masks.
+//!
+//! Own frame: "ahead" is along the heading, "starboard" is 90° clockwise from it. D is
+//! `distance_scale_m`, S is `speed_scale_mps`, τ is `time_scale_s`. Every feature is clipped to
+//! [−clip, clip].
+//!
+//! | index | feature | source |
+//! |---|---|---|
+//! | 0, 1 | sin ψ, cos ψ (compass heading) | Eq. 2: ψ |
+//! | 2 | δ / δ_max (rudder) | Eq. 2: R |
+//! | 3, 4 | (x − x_centre)/(width/2), (y − y_centre)/(height/2) | Eq. 2: P, normalised to the area |
+//! | 5, 6 | goal ahead / D, goal starboard / D | Eq. 2: P^g − P, in own frame |
+//! | 7 | ‖P^g − P‖ / D | Eq. 2 (distance of the same vector) |
+//! | 8 | r / r_max (yaw rate) | addition: the rudder acts through r |
+//! | 9–12 | min(1, distance to the east, west, north, south edge / D) | addition: leaving the area ends the episode |
+//! | then k_v × 8 | per nearest vessel: mask, ahead/D, starboard/D, relative velocity ahead/S, starboard/S, distance/D, DCPA/D, TCPA/τ | Eq. 2: P^j − P, plus relative velocity and CPA (addition) |
+//! | then k_o × 5 | per nearest obstacle: mask, ahead/D, starboard/D, radius/D, distance to its edge/D | addition: the reward punishes obstacle collisions the paper's state cannot see |
+//!
+//! Vessels are sorted by distance, obstacles by distance to their edge; only those within
+//! `sensor_range_m` appear; empty entries are all zero (mask 0). Vessels that are done and
+//! removed (`done_vessels = "remove"`) are not observed.
+
+use crate::config::ObservationConfig;
+
+pub const OWN_FEATURES: usize = 9;
+pub const BOUNDARY_FEATURES: usize = 4;
+pub const VESSEL_FEATURES: usize = 8;
+pub const OBSTACLE_FEATURES: usize = 5;
+
+/// Length of one vessel's observation vector for a config.
+pub fn obs_dim(c: &ObservationConfig) -> usize {
+    OWN_FEATURES + BOUNDARY_FEATURES + VESSEL_FEATURES * c.nearest_vessels + OBSTACLE_FEATURES * c.nearest_obstacles
+}
+
+/// Human-readable names of every feature, index by index (for docs, debugging and exports).
+pub fn feature_names(c: &ObservationConfig) -> Vec<String> {
+    let mut names: Vec<String> = [
+        "sin_heading", "cos_heading", "rudder", "x_in_area", "y_in_area", "goal_ahead", "goal_starboard",
+        "goal_distance", "yaw_rate", "edge_east", "edge_west", "edge_north", "edge_south",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    for k in 0..c.nearest_vessels {
+        for f in ["mask", "ahead", "starboard", "rel_vel_ahead", "rel_vel_starboard", "distance", "dcpa", "tcpa"] {
+            names.push(format!("vessel{k}_{f}"));
+        }
+    }
+    for k in 0..c.nearest_obstacles {
+        for f in ["mask", "ahead", "starboard", "radius", "edge_distance"] {
+            names.push(format!("obstacle{k}_{f}"));
+        }
+    }
+    names
+}
+
+/// Keeps the `k` smallest keys seen so far, sorted ascending (k ≤ 16; insertion is cheapest for
+/// such small k).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct TopK {
+    keys: [f64; 16],
+    items: [u32; 16],
+    len: usize,
+    k: usize,
+}
+
+impl TopK {
+    #[inline]
+    pub(crate) fn new(k: usize) -> Self {
+        Self { keys: [0.0; 16], items: [0; 16], len: 0, k }
+    }
+
+    #[inline]
+    pub(crate) fn push(&mut self, key: f64, item: u32) {
+        if self.k == 0 || (self.len == self.k && key >= self.keys[self.len - 1]) {
+            return;
+        }
+        let mut pos = if self.len < self.k { self.len } else { self.k - 1 };
+        while pos > 0 && self.keys[pos - 1] > key {
+            self.keys[pos] = self.keys[pos - 1];
+            self.items[pos] = self.items[pos - 1];
+            pos -= 1;
+        }
+        self.keys[pos] = key;
+        self.items[pos] = item;
+        if self.len < self.k {
+            self.len += 1;
+        }
+    }
+
+    #[inline]
+    pub(crate) fn items(&self) -> &[u32] {
+        &self.items[..self.len]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dimension_matches_feature_names() {
+        let c = ObservationConfig::default();
+        assert_eq!(obs_dim(&c), 9 + 4 + 8 * 3 + 5 * 3);
+        assert_eq!(feature_names(&c).len(), obs_dim(&c));
+    }
+
+    #[test]
+    fn top_k_keeps_the_smallest_sorted() {
+        let mut t = TopK::new(3);
+        for (key, item) in [(5.0, 0), (1.0, 1), (4.0, 2), (0.5, 3), (9.0, 4), (2.0, 5)] {
+            t.push(key, item);
+        }
+        assert_eq!(t.items(), &[3, 1, 5]);
+        let mut empty = TopK::new(0);
+        empty.push(1.0, 1);
+        assert!(empty.items().is_empty());
+    }
+}

@@ -1,0 +1,159 @@
+//! Rewards: the paper's Eqs. 3–8 exactly as printed (`paper` preset) and a `shaped` preset with
+//! the same ingredients made learnable. Side by side:
+//!
+//! | term | paper (Eq.) | shaped |
+//! |---|---|---|
+//! | distance to goal | R(dist) = −‖P^g − P‖ / scale every step (3, 8) | −distance_weight·d/scale (default 0) |
+//! | progress | — | +progress_weight·(d_prev − d)/scale |
+//! | heading | R(angle) = −\|Δψ\| (rad), only on collision steps (4, 5, 8) | −heading_weight·\|Δψ\|/π every step |
+//! | vessel collision | R(boat) = −λ_collision, only with R(lane) (6, 8) | −vessel_collision_penalty |
+//! | obstacle collision | R(obst) = −λ_collision (7, 8); leaving the area counts as one | −obstacle / out_of_area penalty |
+//! | goal reached | — (the episode just ends) | +goal_bonus |
+//! | near miss | — | −near_miss_weight·Σ max(0, 1 − sep/near_miss_distance) |
+//! | rudder, time | — | −rudder_weight·\|δ\|/δ_max − step_penalty |
+//!
+//! Eq. 8 as printed gives R(dist) alone when there is no collision and
+//! R(lane) + R(boat) + R(obst) = R(dist) + R(angle) + R(boat) + R(obst) on a collision step; the
+//! `paper` preset implements exactly that. Eq. 4 is printed as the signed difference
+//! −(ψ_in − ψ_iv); we use its magnitude (wrapped to [0, π]) because a signed term would reward
+//! pointing to one side of the goal. Eq. 3 has no unit: distances are divided by
+//! `distance_scale_m`.
+
+use crate::config::{RewardConfig, RewardPreset};
+
+/// What ended (or did not end) a vessel's episode on this step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepEvent {
+    None,
+    GoalReached,
+    VesselCollision,
+    ObstacleCollision,
+    OutOfArea,
+}
+
+/// The quantities one step's reward depends on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RewardInputs {
+    pub goal_distance_before_m: f64,
+    pub goal_distance_m: f64,
+    /// Heading error Δψ to the goal bearing, wrapped to (−π, π].
+    pub heading_error_rad: f64,
+    /// |δ| / δ_max after the step.
+    pub rudder_fraction: f64,
+    /// Σ over the other vessels of max(0, 1 − separation / near_miss_distance_m).
+    pub near_miss_sum: f64,
+    pub event: StepEvent,
+}
+
+/// One vessel's reward for one step.
+pub fn step_reward(cfg: &RewardConfig, i: &RewardInputs) -> f64 {
+    match cfg.preset {
+        RewardPreset::Paper => {
+            let p = &cfg.paper;
+            let r_dist = -i.goal_distance_m / p.distance_scale_m;
+            let r_angle = -i.heading_error_rad.abs();
+            match i.event {
+                StepEvent::VesselCollision => r_dist + r_angle - p.lambda_collision,
+                StepEvent::ObstacleCollision | StepEvent::OutOfArea => r_dist + r_angle - p.lambda_collision,
+                StepEvent::None | StepEvent::GoalReached => r_dist,
+            }
+        }
+        RewardPreset::Shaped => {
+            let s = &cfg.shaped;
+            let mut r = s.progress_weight * (i.goal_distance_before_m - i.goal_distance_m) / s.distance_scale_m
+                - s.distance_weight * i.goal_distance_m / s.distance_scale_m
+                - s.heading_weight * i.heading_error_rad.abs() / std::f64::consts::PI
+                - s.rudder_weight * i.rudder_fraction
+                - s.near_miss_weight * i.near_miss_sum
+                - s.step_penalty;
+            r += match i.event {
+                StepEvent::None => 0.0,
+                StepEvent::GoalReached => s.goal_bonus,
+                StepEvent::VesselCollision => -s.vessel_collision_penalty,
+                StepEvent::ObstacleCollision => -s.obstacle_collision_penalty,
+                StepEvent::OutOfArea => -s.out_of_area_penalty,
+            };
+            r
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{PaperReward, ShapedReward};
+
+    fn inputs(event: StepEvent) -> RewardInputs {
+        RewardInputs {
+            goal_distance_before_m: 2030.0,
+            goal_distance_m: 2000.0,
+            heading_error_rad: -0.5,
+            rudder_fraction: 0.4,
+            near_miss_sum: 0.25,
+            event,
+        }
+    }
+
+    fn paper() -> RewardConfig {
+        RewardConfig {
+            preset: RewardPreset::Paper,
+            paper: PaperReward { lambda_collision: 100.0, distance_scale_m: 1000.0 },
+            shaped: ShapedReward::default(),
+        }
+    }
+
+    /// Eq. 3/8, no collision: −2000/1000 = −2.
+    #[test]
+    fn paper_no_collision_is_r_dist_only() {
+        assert_eq!(step_reward(&paper(), &inputs(StepEvent::None)), -2.0);
+        assert_eq!(step_reward(&paper(), &inputs(StepEvent::GoalReached)), -2.0);
+    }
+
+    /// Eq. 8, collision: R(dist) + R(angle) + R(boat) = −2 − 0.5 − 100 = −102.5.
+    #[test]
+    fn paper_collision_adds_angle_and_lambda() {
+        assert_eq!(step_reward(&paper(), &inputs(StepEvent::VesselCollision)), -102.5);
+        assert_eq!(step_reward(&paper(), &inputs(StepEvent::ObstacleCollision)), -102.5);
+        assert_eq!(step_reward(&paper(), &inputs(StepEvent::OutOfArea)), -102.5);
+    }
+
+    /// Shaped, each term on its own with the others zeroed.
+    #[test]
+    fn shaped_terms_by_hand() {
+        let zero = ShapedReward {
+            distance_scale_m: 1000.0,
+            progress_weight: 0.0,
+            distance_weight: 0.0,
+            heading_weight: 0.0,
+            rudder_weight: 0.0,
+            near_miss_weight: 0.0,
+            near_miss_distance_m: 500.0,
+            step_penalty: 0.0,
+            goal_bonus: 0.0,
+            vessel_collision_penalty: 0.0,
+            obstacle_collision_penalty: 0.0,
+            out_of_area_penalty: 0.0,
+        };
+        let cfg = |s: ShapedReward| RewardConfig { preset: RewardPreset::Shaped, paper: PaperReward::default(), shaped: s };
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        let i = inputs(StepEvent::None);
+        // progress: 1.0 · 30/1000 = 0.03
+        assert!(close(step_reward(&cfg(ShapedReward { progress_weight: 1.0, ..zero.clone() }), &i), 0.03));
+        // distance: −0.5 · 2 = −1
+        assert!(close(step_reward(&cfg(ShapedReward { distance_weight: 0.5, ..zero.clone() }), &i), -1.0));
+        // heading: −0.02 · 0.5/π = −0.0031831
+        assert!(close(step_reward(&cfg(ShapedReward { heading_weight: 0.02, ..zero.clone() }), &i), -0.02 * 0.5 / std::f64::consts::PI));
+        // rudder: −0.005 · 0.4 = −0.002
+        assert!(close(step_reward(&cfg(ShapedReward { rudder_weight: 0.005, ..zero.clone() }), &i), -0.002));
+        // near miss: −0.1 · 0.25 = −0.025
+        assert!(close(step_reward(&cfg(ShapedReward { near_miss_weight: 0.1, ..zero.clone() }), &i), -0.025));
+        // step penalty
+        assert!(close(step_reward(&cfg(ShapedReward { step_penalty: 0.01, ..zero.clone() }), &i), -0.01));
+        // events
+        let s = ShapedReward { goal_bonus: 5.0, vessel_collision_penalty: 10.0, obstacle_collision_penalty: 7.0, out_of_area_penalty: 3.0, ..zero };
+        assert!(close(step_reward(&cfg(s.clone()), &inputs(StepEvent::GoalReached)), 5.0));
+        assert!(close(step_reward(&cfg(s.clone()), &inputs(StepEvent::VesselCollision)), -10.0));
+        assert!(close(step_reward(&cfg(s.clone()), &inputs(StepEvent::ObstacleCollision)), -7.0));
+        assert!(close(step_reward(&cfg(s), &inputs(StepEvent::OutOfArea)), -3.0));
+    }
+}

@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# One-time (idempotent) set-up of a fresh machine for sacmrl: Debian packages, the project-local
+# Python virtualenv with PyPI's torch (which carries libtorch for the `tch` crate), and the
+# `.libtorch` link that `.cargo/config.toml` points at. Safe to run again: every step checks first.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+TORCH_VERSION="2.13.0"   # tch 0.26 is built against libtorch 2.13.0
+PYTHON="${PYTHON:-python3}"
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+# Debian packages: only what is missing, so a warm machine does no apt work at all.
+need_pkgs=()
+for pkg in pkg-config fonts-dejavu-core; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || need_pkgs+=("$pkg")
+done
+if ((${#need_pkgs[@]})); then
+  if [ "$(id -u)" -eq 0 ]; then
+    log "installing Debian packages: ${need_pkgs[*]}"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_pkgs[@]}" >/dev/null
+  else
+    log "missing Debian packages (${need_pkgs[*]}); run as root or install them with sudo"
+    exit 1
+  fi
+fi
+
+# Python virtualenv with torch (~4.7 GB, ~80 s on a warm pip cache).
+if [ ! -x .venv/bin/python ]; then
+  log "creating .venv"
+  "$PYTHON" -m venv .venv
+fi
+if ! .venv/bin/python -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null; then
+  log "installing torch==$TORCH_VERSION into .venv (libtorch for tch)"
+  .venv/bin/pip install --quiet --progress-bar off "torch==$TORCH_VERSION"
+fi
+torch_dir=$(.venv/bin/python -c "import torch, pathlib; print(pathlib.Path(torch.__file__).parent)" 2>/dev/null)
+if [ "$(readlink .libtorch 2>/dev/null || true)" != "$torch_dir" ]; then
+  ln -sfn "$torch_dir" .libtorch
+fi
+log "libtorch: $torch_dir"

@@ -1,0 +1,119 @@
+//! `sacmrl bench ...`: benchmarks that print figures (medians of repeated runs).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Subcommand;
+use rand::{Rng, SeedableRng};
+use sacmrl_sim::{BatchEnv, EnvConfig, FixedScenario, N_ACTIONS};
+use serde::Serialize;
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Simulator throughput on one thread: a full step (dynamics, collisions, observations,
+    /// rewards, automatic resets) of a batch of episodes with random policy actions.
+    Sim {
+        /// Episodes stepped per call.
+        #[arg(long, default_value_t = 64)]
+        envs: usize,
+        /// Policy vessels per episode (a ring crossing at the centre with three islands).
+        #[arg(long, default_value_t = 3)]
+        vessels: usize,
+        /// Total measuring time, split over `--repeats` runs.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Serialize)]
+struct SimBench {
+    vessel_steps_per_sec: f64,
+    runs_vessel_steps_per_sec: Vec<f64>,
+    ns_per_vessel_step: f64,
+    envs: usize,
+    vessels: usize,
+    obs_dim: usize,
+    threads: usize,
+    episodes_finished: u64,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+}
+
+pub fn run(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Sim { envs, vessels, seconds, repeats, json } => {
+            let scenario = Arc::new(sacmrl_sim::fixtures::ring_crossing(vessels, 3000.0));
+            let config = EnvConfig::default();
+            let mut env = BatchEnv::new(config, envs, vessels, scenario.clone())?;
+            let mut source = FixedScenario(scenario);
+            let mut out = env.new_output();
+            // Pre-drawn random actions so that the RNG is not part of the measurement.
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let table: Vec<u8> = (0..envs * vessels * 1024).map(|_| rng.random_range(0..N_ACTIONS as u8)).collect();
+            let per_step = envs * vessels;
+            let mut cursor = 0usize;
+            let mut finished = 0u64;
+            let mut step_once = |env: &mut BatchEnv, out: &mut sacmrl_sim::StepOutput| -> Result<()> {
+                let actions = &table[cursor * per_step..(cursor + 1) * per_step];
+                cursor = (cursor + 1) % 1024;
+                env.step(actions, out, Some(&mut source))?;
+                finished += out.finished.len() as u64;
+                Ok(())
+            };
+            // Warm-up.
+            for _ in 0..200 {
+                step_once(&mut env, &mut out)?;
+            }
+            let repeats = repeats.max(1);
+            let per_run = seconds / repeats as f64;
+            let mut rates = Vec::with_capacity(repeats);
+            for _ in 0..repeats {
+                let start = Instant::now();
+                let mut steps = 0u64;
+                while start.elapsed().as_secs_f64() < per_run {
+                    for _ in 0..50 {
+                        step_once(&mut env, &mut out)?;
+                    }
+                    steps += 50;
+                }
+                rates.push((steps * per_step as u64) as f64 / start.elapsed().as_secs_f64());
+            }
+            let runs = rates.clone();
+            let med = median(&mut rates);
+            let report = SimBench {
+                vessel_steps_per_sec: med,
+                runs_vessel_steps_per_sec: runs,
+                ns_per_vessel_step: 1e9 / med,
+                envs,
+                vessels,
+                obs_dim: env.obs_dim(),
+                threads: 1,
+                episodes_finished: finished,
+            };
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                println!(
+                    "sim: {:.2} M vessel-steps/s median of {} runs ({:.1} ns per vessel-step; {} envs × {} vessels, obs_dim {})",
+                    med / 1e6,
+                    repeats,
+                    report.ns_per_vessel_step,
+                    envs,
+                    vessels,
+                    report.obs_dim
+                );
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,77 @@
+//! Maps a recorded episode onto the renderer's path-diagram data.
+
+use sacmrl_render::{AreaRect, EventMark, MarkKind, ObstacleCircle, PathDiagram, TrackPoint, VesselTrack};
+use sacmrl_sim::env::VesselStatus;
+use sacmrl_sim::episode::EpisodeRecord;
+use sacmrl_sim::{Controller, Outcome};
+
+pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
+    let s = &record.scenario;
+    let vessels = s
+        .vessels
+        .iter()
+        .enumerate()
+        .map(|(v, spec)| {
+            let mut track = Vec::new();
+            let mut events = Vec::new();
+            let mut done = false;
+            for f in &record.frames {
+                let view = &f.vessels[v];
+                if done {
+                    break;
+                }
+                track.push(TrackPoint { t_s: f.t_s, x_m: view.x_m, y_m: view.y_m, heading_deg: view.heading_deg });
+                if let VesselStatus::Done(o) = view.status {
+                    done = true;
+                    let kind = match o {
+                        Outcome::Goal => Some(MarkKind::GoalReached),
+                        Outcome::VesselCollision => Some(MarkKind::VesselCollision),
+                        Outcome::ObstacleCollision => Some(MarkKind::ObstacleCollision),
+                        Outcome::OutOfArea => Some(MarkKind::OutOfArea),
+                        Outcome::Timeout => None,
+                    };
+                    if let Some(kind) = kind {
+                        let label = record.summary.vessels[v].collided_with.as_ref().map(|w| format!("{} × {w}", spec.name));
+                        events.push(EventMark { t_s: f.t_s, x_m: view.x_m, y_m: view.y_m, kind, label });
+                    }
+                }
+            }
+            VesselTrack {
+                name: spec.name.clone(),
+                goal_name: spec.goal_label(),
+                start_x_m: spec.x_m,
+                start_y_m: spec.y_m,
+                goal_x_m: spec.goal_x_m,
+                goal_y_m: spec.goal_y_m,
+                goal_radius_m: spec.goal_radius_m,
+                is_policy: spec.controller == Controller::Policy && record.controller_override.is_none(),
+                track,
+                events,
+            }
+        })
+        .collect();
+    PathDiagram {
+        title: title.to_string(),
+        area: AreaRect { x_min_m: s.area.x_min_m, x_max_m: s.area.x_max_m, y_min_m: s.area.y_min_m, y_max_m: s.area.y_max_m },
+        obstacles: obstacle_circles(&s.obstacles),
+        vessels,
+        time_mark_interval_s: 100.0,
+        safety_distance_m: None,
+    }
+}
+
+/// Obstacles drawn as circles; a breakwater written as a row of circles named `west breakwater 1`,
+/// `west breakwater 2`, ... is labelled once, by its name without the number.
+fn obstacle_circles(obstacles: &[sacmrl_sim::scenario::Obstacle]) -> Vec<ObstacleCircle> {
+    let mut seen = std::collections::BTreeSet::new();
+    obstacles
+        .iter()
+        .map(|o| {
+            let label = o.name.as_ref().and_then(|n| {
+                let base = n.trim_end_matches(|c: char| c.is_ascii_digit() || c == ' ').to_string();
+                seen.insert(base.clone()).then_some(base)
+            });
+            ObstacleCircle { x_m: o.x_m, y_m: o.y_m, radius_m: o.radius_m, label }
+        })
+        .collect()
+}
