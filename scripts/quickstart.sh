@@ -1,13 +1,10 @@
 #!/usr/bin/env bash
-# The main job on a fresh machine: set up, build, and run the embedded default.
-# Currently: simulate the paper's Water Area B with the scripted goal-seeking controller and write
-# its trajectory, summary and path diagram to runs/water-area-b/.
+# The main job on a fresh machine: set up, build, and train the embedded default
+# (configs/train.toml: SACMRL on Water Area A crossing encounters, a few minutes on 2 cores),
+# which ends by evaluating the policy on 100 unseen maps. Outputs go to runs/default/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 ./scripts/setup.sh
 cargo build --release --locked -p sacmrl
-target/release/sacmrl simulate \
-  --scenario configs/scenarios/water-area-b.toml \
-  --controller goal-seeking \
-  --out runs/water-area-b
+target/release/sacmrl train --config configs/train.toml --out runs/default "$@"

@@ -307,23 +307,8 @@ impl RolloutWorker {
 
     fn write_comm_mask(&mut self) {
         let v_n = self.n_vessels;
-        let r2 = self.config.comm_range_m * self.config.comm_range_m;
-        self.comm_mask.fill(0.0);
         for e in 0..self.config.n_envs {
-            let nv = self.env.n_vessels(e);
-            for i in 0..nv {
-                let a = self.env.vessel(e, i);
-                for j in 0..nv {
-                    if i == j || !self.env.interacting(e, j) {
-                        continue;
-                    }
-                    let b = self.env.vessel(e, j);
-                    let d2 = (a.x_m - b.x_m).powi(2) + (a.y_m - b.y_m).powi(2);
-                    if d2 <= r2 {
-                        self.comm_mask[(e * v_n + i) * v_n + j] = 1.0;
-                    }
-                }
-            }
+            comm_mask_for_env(&self.env, e, self.config.comm_range_m, &mut self.comm_mask[e * v_n * v_n..(e + 1) * v_n * v_n]);
         }
     }
 
@@ -436,6 +421,116 @@ impl RolloutWorker {
             }
         }
         Ok(finished)
+    }
+}
+
+/// The ATOC communication mask of episode `e`, `[V, V]` row-major into `out`: 1 where vessel j
+/// still interacts, j ≠ i and j is within `range_m` of vessel i.
+pub fn comm_mask_for_env(env: &BatchEnv, e: usize, range_m: f64, out: &mut [f32]) {
+    let v_n = env.max_vessels();
+    let r2 = range_m * range_m;
+    out.fill(0.0);
+    let nv = env.n_vessels(e);
+    for i in 0..nv {
+        let a = env.vessel(e, i);
+        for j in 0..nv {
+            if i == j || !env.interacting(e, j) {
+                continue;
+            }
+            let b = env.vessel(e, j);
+            if (a.x_m - b.x_m).powi(2) + (a.y_m - b.y_m).powi(2) <= r2 {
+                out[i * v_n + j] = 1.0;
+            }
+        }
+    }
+}
+
+/// Drives the policy vessels of a one-episode run (`sacmrl_sim::episode::run_episode`) with the
+/// pure-Rust policy: the same RL² inputs, communication masks and state rule as the worker.
+#[derive(Debug)]
+pub struct PolicyChooser {
+    policy: Policy,
+    out: StepOutputs,
+    selection: ActionSelection,
+    comm_range_m: f64,
+    rng: ChaCha8Rng,
+    started: bool,
+    h: Vec<f32>,
+    prev_action: Vec<i64>,
+    prev_reward: Vec<f32>,
+    prev_done: Vec<f32>,
+    comm: Vec<f32>,
+    last_action: Vec<i64>,
+    acted: Vec<bool>,
+}
+
+impl PolicyChooser {
+    pub fn new(weights: &PolicyWeights, selection: ActionSelection, comm_range_m: f64, seed: u64) -> Result<Self, RolloutError> {
+        Ok(Self {
+            policy: Policy::new(weights)?,
+            out: StepOutputs::new(),
+            selection,
+            comm_range_m,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            started: false,
+            h: Vec::new(),
+            prev_action: Vec::new(),
+            prev_reward: Vec::new(),
+            prev_done: Vec::new(),
+            comm: Vec::new(),
+            last_action: Vec::new(),
+            acted: Vec::new(),
+        })
+    }
+}
+
+impl sacmrl_sim::episode::ActionChooser for PolicyChooser {
+    fn choose(&mut self, env: &BatchEnv, out: &StepOutput, actions: &mut [u8]) {
+        let v_n = env.max_vessels();
+        let h_dim = self.policy.config().gru_hidden;
+        if !self.started {
+            self.started = true;
+            self.h = vec![0.0; v_n * h_dim];
+            self.prev_action = vec![-1; v_n];
+            self.prev_reward = vec![0.0; v_n];
+            self.prev_done = vec![0.0; v_n];
+            self.comm = vec![0.0; v_n * v_n];
+            self.last_action = vec![0; v_n];
+            self.acted = vec![false; v_n];
+        } else {
+            for v in 0..v_n {
+                if self.acted[v] {
+                    self.prev_action[v] = self.last_action[v];
+                    self.prev_reward[v] = out.reward[v];
+                    self.prev_done[v] = if out.vessel_done[v] { 1.0 } else { 0.0 };
+                }
+            }
+        }
+        comm_mask_for_env(env, 0, self.comm_range_m, &mut self.comm);
+        let inputs = StepInputs {
+            n_envs: 1,
+            n_vessels: v_n,
+            obs: &out.obs,
+            prev_action: &self.prev_action,
+            prev_reward: &self.prev_reward,
+            prev_done: &self.prev_done,
+            comm_mask: &self.comm,
+        };
+        self.policy.forward_step(&inputs, &self.h, &mut self.out).expect("policy and environment sizes agree");
+        let n_actions = self.policy.config().n_actions;
+        for v in 0..v_n {
+            self.acted[v] = out.agent_active[v];
+            if out.agent_active[v] {
+                let logits = &self.out.logits()[v * n_actions..(v + 1) * n_actions];
+                let (a, _) = match self.selection {
+                    ActionSelection::Greedy => greedy_action(logits),
+                    ActionSelection::Sample => sample_action(logits, &mut self.rng),
+                };
+                actions[v] = a as u8;
+                self.last_action[v] = a as i64;
+                self.h[v * h_dim..(v + 1) * h_dim].copy_from_slice(&self.out.h_next()[v * h_dim..(v + 1) * h_dim]);
+            }
+        }
     }
 }
 

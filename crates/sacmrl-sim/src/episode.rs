@@ -29,13 +29,14 @@ pub struct EpisodeRecord {
 
 /// Chooses actions for the acting policy vessels of a one-episode batch.
 pub trait ActionChooser {
-    /// `out` holds the current observations and `agent_active` flags; write one action per slot
-    /// into `actions` (only acting slots are read).
-    fn choose(&mut self, out: &StepOutput, actions: &mut [u8]);
+    /// `out` holds the current observations and `agent_active` flags (and, after the first
+    /// step, the previous step's rewards and done flags); `env` gives positions and statuses.
+    /// Write one action per slot into `actions` (only acting slots are read).
+    fn choose(&mut self, env: &BatchEnv, out: &StepOutput, actions: &mut [u8]);
 }
 
 impl<F: FnMut(&StepOutput, &mut [u8])> ActionChooser for F {
-    fn choose(&mut self, out: &StepOutput, actions: &mut [u8]) {
+    fn choose(&mut self, _env: &BatchEnv, out: &StepOutput, actions: &mut [u8]) {
         self(out, actions)
     }
 }
@@ -71,7 +72,7 @@ pub fn run_episode(
     let mut frames = vec![frame(&env)];
     loop {
         actions.fill(2);
-        chooser.choose(&out, &mut actions);
+        chooser.choose(&env, &out, &mut actions);
         env.step(&actions, &mut out, None)?;
         frames.push(frame(&env));
         if let Some(summary) = out.finished.pop() {

@@ -1,1 +1,50 @@
-//! Training on one machine (being written).
+//! Training on one machine: the scheduler, rollout-worker and learner roles of the final system,
+//! wired by bounded channels inside one process; evaluation; checkpoints; figures.
+//!
+//! Design decisions:
+//! - The roles are the ones the distributed system runs (`sacmrl-scheduler`, `sacmrl-rollout`,
+//!   `sacmrl-learner`); this crate only connects them, so the distributed version swaps the
+//!   channels for transports and the threads for processes.
+//! - `run.workers = 0` runs the roles in lockstep on one thread: bit-reproducible for a seed,
+//!   what the tests use. With worker threads the learner consumes meta-rollouts in arrival order
+//!   (results then vary slightly between runs); stale ones are dropped and counted.
+//! - The learner thread owns the tch model (tch tensors are not `Sync`); workers get versioned
+//!   weight snapshots through a shared slot.
+//!
+//! Non-goals: network transports, metrics endpoints (later issues).
+
+pub mod config;
+pub mod eval;
+pub mod figures;
+pub mod trainer;
+
+pub use config::TrainConfig;
+pub use eval::{EvalController, EvalReport, evaluate, generate_maps};
+pub use trainer::{Progress, ProgressSink, TrainOutcome, train};
+
+/// Errors of training and evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("config `{path}`: {message}")]
+    Config { path: String, message: String },
+    #[error("invalid config: {0}")]
+    Invalid(String),
+    #[error("`{path}`: {message}")]
+    Io { path: String, message: String },
+    #[error(transparent)]
+    Sim(#[from] sacmrl_sim::SimError),
+    #[error(transparent)]
+    Scheduler(#[from] sacmrl_scheduler::SchedulerError),
+    #[error(transparent)]
+    Rollout(#[from] sacmrl_rollout::RolloutError),
+    #[error(transparent)]
+    Learner(#[from] sacmrl_learner::learner::LearnerError),
+    #[error(transparent)]
+    Infer(#[from] sacmrl_infer::InferError),
+    #[error(transparent)]
+    Render(#[from] sacmrl_render::RenderError),
+    #[error("checkpoint `{path}`: {message}")]
+    Checkpoint { path: String, message: String },
+    #[error("a rollout worker thread stopped: {0}")]
+    Worker(String),
+}

@@ -29,6 +29,43 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Learner throughput: agent-step samples per second for one update (all epochs) at the
+    /// configured sizes, on a batch collected with the initial policy.
+    Learner {
+        #[arg(long, default_value = "configs/train.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Rollout throughput with pure-Rust inference: vessel-steps per second of one worker
+    /// (batched environments + policy forward + trajectory recording), one thread.
+    Rollout {
+        #[arg(long, default_value = "configs/train.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+struct Supplier(sacmrl_scheduler::Scheduler);
+
+impl sacmrl_rollout::TaskSupplier for Supplier {
+    fn next_task(&mut self) -> Result<sacmrl_scheduler::TaskSpec, sacmrl_rollout::RolloutError> {
+        Ok(self.0.lease(u64::MAX)?)
+    }
+}
+
+fn worker_for(config: &sacmrl_train::TrainConfig) -> Result<(sacmrl_rollout::RolloutWorker, Supplier, sacmrl_learner::learner::Learner)> {
+    let scheduler = sacmrl_scheduler::Scheduler::new(config.task.clone(), &config.sampler, config.env.clone(), config.seed)?;
+    let max_vessels = scheduler.max_vessels();
+    let mut supplier = Supplier(scheduler);
+    let learner = sacmrl_learner::learner::Learner::new(config.model_config(), config.learner.clone(), config.seed)?;
+    let worker = sacmrl_rollout::RolloutWorker::new(config.worker.clone(), config.env.clone(), max_vessels, &learner.weights()?, config.seed, &mut supplier)?;
+    Ok((worker, supplier, learner))
 }
 
 #[derive(Debug, Serialize)]
@@ -51,6 +88,70 @@ fn median(v: &mut [f64]) -> f64 {
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Learner { config, repeats, json } => {
+            let config = sacmrl_train::TrainConfig::load(&config)?;
+            let (mut worker, mut supplier, mut learner) = worker_for(&config)?;
+            let n = config.learner.meta_rollouts_per_update;
+            let mut batch = Vec::new();
+            while batch.len() < n {
+                batch.extend(worker.step(&mut supplier)?);
+            }
+            batch.truncate(n);
+            let samples: u64 = batch.iter().map(|m| m.agent_steps).sum();
+            let mut secs = Vec::new();
+            for _ in 0..repeats.max(1) {
+                let start = Instant::now();
+                learner.update(&batch, 0.5)?;
+                secs.push(start.elapsed().as_secs_f64());
+            }
+            let median_s = median(&mut secs);
+            let report = serde_json::json!({
+                "learner_samples_per_sec": samples as f64 / median_s,
+                "update_seconds_median": median_s,
+                "samples_per_update": samples,
+                "meta_rollouts_per_update": n,
+                "epochs": config.learner.epochs,
+                "minibatch_chunks": config.learner.minibatch_chunks,
+                "chunk_steps": config.worker.chunk_steps,
+                "device": format!("{:?}", learner.device()),
+            });
+            if json {
+                println!("{report}");
+            } else {
+                println!("learner: {:.0} samples/s ({samples} agent steps, {:.2} s per update, median of {})", samples as f64 / median_s, median_s, secs.len());
+            }
+            Ok(())
+        }
+        BenchCommand::Rollout { config, seconds, json } => {
+            let config = sacmrl_train::TrainConfig::load(&config)?;
+            let (mut worker, mut supplier, _) = worker_for(&config)?;
+            for _ in 0..20 {
+                worker.step(&mut supplier)?;
+            }
+            let start = Instant::now();
+            let (mut vessel_steps, mut agent_steps, mut metas) = (0u64, 0u64, 0u64);
+            while start.elapsed().as_secs_f64() < seconds {
+                for m in worker.step(&mut supplier)? {
+                    vessel_steps += m.vessel_steps;
+                    agent_steps += m.agent_steps;
+                    metas += 1;
+                }
+            }
+            let t = start.elapsed().as_secs_f64();
+            let report = serde_json::json!({
+                "vessel_steps_per_sec": vessel_steps as f64 / t,
+                "agent_steps_per_sec": agent_steps as f64 / t,
+                "meta_rollouts": metas,
+                "n_envs": config.worker.n_envs,
+                "threads": 1,
+            });
+            if json {
+                println!("{report}");
+            } else {
+                println!("rollout: {:.0} vessel-steps/s, {:.0} agent-steps/s (one worker, {} envs)", vessel_steps as f64 / t, agent_steps as f64 / t, config.worker.n_envs);
+            }
+            Ok(())
+        }
         BenchCommand::Sim { envs, vessels, seconds, repeats, json } => {
             let scenario = Arc::new(sacmrl_sim::fixtures::ring_crossing(vessels, 3000.0));
             let config = EnvConfig::default();

@@ -1,14 +1,15 @@
-//! The `sacmrl` command-line tool: simulate scenarios, sample scenario files, benchmark.
+//! The `sacmrl` command-line tool: train, evaluate, simulate scenarios, sample scenario files,
+//! benchmark.
 //!
 //! Thin by design: it parses arguments, loads files, calls the library crates and writes
 //! results. Errors are printed with their whole context chain and give exit code 1 (2 for
 //! usage errors, from clap).
 
 mod bench;
-mod diagram;
 mod files;
 mod scenario_cmd;
 mod simulate;
+mod train_cmd;
 
 use std::process::ExitCode;
 
@@ -28,6 +29,10 @@ enum Command {
     /// Work with scenario files.
     #[command(subcommand)]
     Scenario(scenario_cmd::ScenarioCommand),
+    /// Train a policy (SACMRL or an ablation, per config) and evaluate it.
+    Train(train_cmd::TrainArgs),
+    /// Evaluate a policy or a scripted controller on fixed or random maps.
+    Eval(train_cmd::EvalArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -42,6 +47,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(args),
         Command::Scenario(cmd) => scenario_cmd::run(cmd),
+        Command::Train(args) => train_cmd::run_train(args),
+        Command::Eval(args) => train_cmd::run_eval(args),
         Command::Bench(cmd) => bench::run(cmd),
     };
     match result {

@@ -12,7 +12,8 @@ use sacmrl_sim::risk::{ColregsSectors, EncounterClass, Kinematics, classify_enco
 use sacmrl_sim::{Controller, Scenario};
 use serde::Serialize;
 
-use crate::{diagram, files};
+use crate::files;
+use sacmrl_train::figures as diagram;
 
 #[derive(Debug, Args)]
 pub struct SimulateArgs {

@@ -216,7 +216,7 @@ fn round_scenario(s: &mut Scenario) {
         v.y_m = round_to(v.y_m, 10.0);
         v.goal_x_m = round_to(v.goal_x_m, 10.0);
         v.goal_y_m = round_to(v.goal_y_m, 10.0);
-        v.heading_deg = crate::units::wrap_360_deg(round_to(v.heading_deg, 100.0));
+        v.heading_deg = round_to(crate::units::wrap_360_deg(v.heading_deg), 100.0);
         if v.heading_deg >= 360.0 {
             v.heading_deg = 0.0;
         }
@@ -364,6 +364,13 @@ mod tests {
                         "{}",
                         s.name
                     );
+                    for v in &s.vessels {
+                        let h = v.heading_deg;
+                        assert!(
+                            (0.0..360.0).contains(&h) && (h * 100.0).round() / 100.0 == h,
+                            "{h}"
+                        );
+                    }
                     counts[s.vessels.len()] += 1;
                 }
             }
@@ -803,7 +810,10 @@ mod tests {
     /// obstacle clearance) still give valid scenarios.
     #[test]
     fn generated_scenarios_are_valid_under_other_env_configs() {
-        let short = EnvConfig { max_steps: 60, ..EnvConfig::default() };
+        let short = EnvConfig {
+            max_steps: 60,
+            ..EnvConfig::default()
+        };
         let mut big_circle = EnvConfig::default();
         big_circle.collision.safety_distance_m = 500.0;
         let mut full_domain = domain_env();

@@ -1,4 +1,4 @@
-//! Maps a recorded episode onto the renderer's path-diagram data.
+//! Figures: recorded episodes as path diagrams (Fig. 7) and training curves (Fig. 4).
 
 use sacmrl_render::{AreaRect, EventMark, MarkKind, ObstacleCircle, PathDiagram, TrackPoint, VesselTrack};
 use sacmrl_sim::env::VesselStatus;
@@ -74,4 +74,40 @@ fn obstacle_circles(obstacles: &[sacmrl_sim::scenario::Obstacle]) -> Vec<Obstacl
             ObstacleCircle { x_m: o.x_m, y_m: o.y_m, radius_m: o.radius_m, label }
         })
         .collect()
+}
+
+/// Fig. 4-style curves of a run: `training.png/svg` (mean meta-rollout return per update with a
+/// moving average and ±1 std band) and `collision_rate.png/svg` (collision and success rates).
+pub fn training_curves(history: &[crate::Progress], out_dir: &std::path::Path) -> Result<(), crate::TrainError> {
+    use sacmrl_render::{LineChart, Series, moving_average, moving_std_band, write_line_chart_png, write_line_chart_svg};
+    if history.len() < 2 {
+        return Ok(());
+    }
+    let window = (history.len() / 10).clamp(1, 50);
+    let returns: Vec<(f64, f64)> = history.iter().map(|p| (p.episodes as f64, p.mean_return)).collect();
+    let chart = LineChart {
+        title: "meta-training return".into(),
+        x_label: "episodes".into(),
+        y_label: "mean meta-rollout return".into(),
+        series: vec![
+            Series { name: "per update".into(), points: returns.clone(), band: None },
+            Series { name: format!("moving average ({window})"), points: moving_average(&returns, window), band: Some(moving_std_band(&returns, window)) },
+        ],
+    };
+    write_line_chart_png(&chart, &out_dir.join("training.png"), 1000, 600)?;
+    write_line_chart_svg(&chart, &out_dir.join("training.svg"), 1000, 600)?;
+    let collisions: Vec<(f64, f64)> = history.iter().map(|p| (p.episodes as f64, p.collision_rate)).collect();
+    let successes: Vec<(f64, f64)> = history.iter().map(|p| (p.episodes as f64, p.success_rate)).collect();
+    let chart = LineChart {
+        title: "collision and success rate".into(),
+        x_label: "episodes".into(),
+        y_label: "share of episodes".into(),
+        series: vec![
+            Series { name: "collision rate".into(), points: moving_average(&collisions, window), band: None },
+            Series { name: "success rate".into(), points: moving_average(&successes, window), band: None },
+        ],
+    };
+    write_line_chart_png(&chart, &out_dir.join("collision_rate.png"), 1000, 600)?;
+    write_line_chart_svg(&chart, &out_dir.join("collision_rate.svg"), 1000, 600)?;
+    Ok(())
 }

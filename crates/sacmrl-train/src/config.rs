@@ -1,0 +1,254 @@
+//! The training config: one TOML file with a section per role, resolved once and written next to
+//! every run and checkpoint. A config may name a `base` file whose tables it overrides key by
+//! key (how the presets in `configs/presets/` are built on `configs/train.toml`).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use sacmrl_infer::ModelConfig;
+use sacmrl_learner::learner::LearnerConfig;
+use sacmrl_rollout::{ActionSelection, WorkerConfig};
+use sacmrl_scheduler::TaskConfig;
+use sacmrl_sim::EnvConfig;
+
+use crate::TrainError;
+
+/// Network sizes (the observation length comes from the env config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    /// Default 64.
+    #[serde(default = "d64")]
+    pub encoder_hidden: usize,
+    /// Default 64.
+    #[serde(default = "d64")]
+    pub thought_dim: usize,
+    /// Default 64.
+    #[serde(default = "d64")]
+    pub gru_hidden: usize,
+    /// Default 32.
+    #[serde(default = "d32")]
+    pub attention_dim: usize,
+}
+
+fn d64() -> usize {
+    64
+}
+fn d32() -> usize {
+    32
+}
+
+impl Default for ModelSection {
+    fn default() -> Self {
+        Self { encoder_hidden: 64, thought_dim: 64, gru_hidden: 64, attention_dim: 32 }
+    }
+}
+
+impl ModelSection {
+    pub fn model_config(&self, obs_dim: usize) -> ModelConfig {
+        ModelConfig {
+            obs_dim,
+            n_actions: sacmrl_sim::N_ACTIONS,
+            encoder_hidden: self.encoder_hidden,
+            thought_dim: self.thought_dim,
+            gru_hidden: self.gru_hidden,
+            attention_dim: self.attention_dim,
+        }
+    }
+}
+
+/// Length and bookkeeping of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// Learner updates to run. Default 100.
+    #[serde(default = "default_updates")]
+    pub updates: u64,
+    /// Rollout-worker threads; 0 runs the roles in lockstep on one thread (bit-reproducible for
+    /// a seed). Default 0.
+    #[serde(default)]
+    pub workers: usize,
+    /// Capacity of the trajectory channel from the workers to the learner, in meta-rollouts.
+    /// Default 64.
+    #[serde(default = "default_queue_capacity")]
+    pub queue_capacity: usize,
+    /// Write a checkpoint every this many updates (and always at the end). Default 25.
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every_updates: u64,
+}
+
+fn default_updates() -> u64 {
+    100
+}
+fn default_queue_capacity() -> usize {
+    64
+}
+fn default_checkpoint_every() -> u64 {
+    25
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self { updates: default_updates(), workers: 0, queue_capacity: default_queue_capacity(), checkpoint_every_updates: default_checkpoint_every() }
+    }
+}
+
+/// The evaluation that ends a training run (`sacmrl eval` takes the same fields as flags).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSection {
+    /// Generator of the evaluation maps. Default: the training generator.
+    #[serde(default)]
+    pub generator: Option<String>,
+    /// Dimensions of z held fixed for evaluation. Default: the training task's.
+    #[serde(default)]
+    pub fixed_z: Option<std::collections::BTreeMap<String, f64>>,
+    /// Number of maps. Default 100.
+    #[serde(default = "default_maps")]
+    pub maps: usize,
+    /// Seed of the evaluation maps; keep it away from training seeds. Default 1_000_000.
+    #[serde(default = "default_eval_seed")]
+    pub seed: u64,
+    /// `sample` (seeded draws from the stochastic policy, the default: it is what was trained)
+    /// or `greedy` (the most likely rudder command; can dither and time out).
+    #[serde(default = "default_eval_selection")]
+    pub action_selection: ActionSelection,
+}
+
+fn default_eval_selection() -> ActionSelection {
+    ActionSelection::Sample
+}
+
+fn default_maps() -> usize {
+    100
+}
+fn default_eval_seed() -> u64 {
+    1_000_000
+}
+
+impl Default for EvalSection {
+    fn default() -> Self {
+        Self { generator: None, fixed_z: None, maps: default_maps(), seed: default_eval_seed(), action_selection: default_eval_selection() }
+    }
+}
+
+/// The whole training config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// A name for logs and files. Default "sacmrl".
+    #[serde(default = "default_name")]
+    pub name: String,
+    /// Seeds every RNG of the run. Default 1.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    #[serde(default)]
+    pub run: RunSection,
+    #[serde(default)]
+    pub env: EnvConfig,
+    pub task: TaskConfig,
+    /// `sacmrl_tshr::TshrConfig` without `dims` (set from the generator).
+    #[serde(default)]
+    pub sampler: toml::Table,
+    #[serde(default)]
+    pub model: ModelSection,
+    #[serde(default)]
+    pub worker: WorkerConfig,
+    #[serde(default)]
+    pub learner: LearnerConfig,
+    #[serde(default)]
+    pub eval: EvalSection,
+}
+
+fn default_name() -> String {
+    "sacmrl".into()
+}
+fn default_seed() -> u64 {
+    1
+}
+
+/// Merges `over` into `base`: tables recursively, everything else replaced. A table with a
+/// `kind` key (a tagged choice such as `learner.outer`) replaces the base's table whole, so that
+/// switching the kind does not inherit the old kind's fields.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("kind") => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn load_table(path: &Path, depth: usize) -> Result<toml::Table, TrainError> {
+    if depth > 8 {
+        return Err(TrainError::Config { path: path.display().to_string(), message: "`base` chain deeper than 8".into() });
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io { path: path.display().to_string(), message: e.to_string() })?;
+    let mut table: toml::Table =
+        toml::from_str(&text).map_err(|e| TrainError::Config { path: path.display().to_string(), message: e.to_string() })?;
+    if let Some(base) = table.remove("base") {
+        let toml::Value::String(rel) = base else {
+            return Err(TrainError::Config { path: path.display().to_string(), message: "`base` must be a path string".into() });
+        };
+        let base_path: PathBuf = path.parent().unwrap_or(Path::new(".")).join(rel);
+        let mut merged = load_table(&base_path, depth + 1)?;
+        merge(&mut merged, table);
+        return Ok(merged);
+    }
+    Ok(table)
+}
+
+impl TrainConfig {
+    /// Loads a config file (following `base`), fills defaults and validates.
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let table = load_table(path, 0)?;
+        Self::from_table(table, &path.display().to_string())
+    }
+
+    /// Parses a config text without `base`.
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self, TrainError> {
+        let table: toml::Table = toml::from_str(text).map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
+        if table.contains_key("base") {
+            return Err(TrainError::Config { path: source_name.into(), message: "`base` needs a file path: use TrainConfig::load".into() });
+        }
+        Self::from_table(table, source_name)
+    }
+
+    fn from_table(table: toml::Table, source_name: &str) -> Result<Self, TrainError> {
+        // Re-serialise so that errors of the merged table still name keys (and lines of the
+        // merged text, which equal the file's for configs without `base`).
+        let text = toml::to_string(&table).map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
+        let mut config: TrainConfig = toml::from_str(&text).map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
+        config.env = config.env.resolved();
+        config.validate().map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
+        Ok(config)
+    }
+
+    pub fn validate(&self) -> Result<(), TrainError> {
+        self.env.validate()?;
+        self.learner.validate()?;
+        if self.run.updates == 0 {
+            return Err(TrainError::Invalid("run.updates must be ≥ 1".into()));
+        }
+        if self.run.queue_capacity == 0 {
+            return Err(TrainError::Invalid("run.queue_capacity must be ≥ 1".into()));
+        }
+        if self.eval.maps == 0 {
+            return Err(TrainError::Invalid("eval.maps must be ≥ 1".into()));
+        }
+        self.model.model_config(self.env.obs_dim()).validate().map_err(|e| TrainError::Invalid(e.to_string()))?;
+        Ok(())
+    }
+
+    pub fn model_config(&self) -> ModelConfig {
+        self.model.model_config(self.env.obs_dim())
+    }
+
+    /// The resolved config as TOML (written next to runs and checkpoints).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).expect("a train config always serialises")
+    }
+}

@@ -1,0 +1,227 @@
+//! `sacmrl train` and `sacmrl eval`: training with a progress bar, evaluation of policies and
+//! scripted controllers on the same maps.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use sacmrl_rollout::ActionSelection;
+use sacmrl_sim::{Controller, EnvConfig, Scenario};
+use sacmrl_train::trainer::{checkpoint_config, checkpoint_weights};
+use sacmrl_train::{EvalController, EvalReport, TrainConfig, evaluate, generate_maps, train};
+
+use crate::files;
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Training config (TOML); presets in configs/presets/.
+    #[arg(long, required_unless_present = "resume")]
+    pub config: Option<PathBuf>,
+    /// Output directory: training.csv, curves, checkpoint/, eval.json, path diagrams.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Overrides the config's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Overrides run.updates.
+    #[arg(long)]
+    pub updates: Option<u64>,
+    /// Overrides run.workers (0 = lockstep, reproducible).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Continue from a run directory or checkpoint (its config is used).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Skip the evaluation at the end.
+    #[arg(long)]
+    pub no_eval: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A run directory, checkpoint directory or policy file (.sacmrlw).
+    #[arg(long, conflicts_with = "controller")]
+    pub checkpoint: Option<PathBuf>,
+    /// A scripted controller instead of a policy: goal-seeking or keep-course.
+    #[arg(long)]
+    pub controller: Option<String>,
+    /// One fixed scenario file.
+    #[arg(long, conflicts_with = "generator")]
+    pub scenario: Option<PathBuf>,
+    /// A generator of random maps: water-area-a or high-risk.
+    #[arg(long)]
+    pub generator: Option<String>,
+    #[arg(long, default_value_t = 100)]
+    pub maps: usize,
+    #[arg(long, default_value_t = 1_000_000)]
+    pub seed: u64,
+    /// z dimensions held fixed, e.g. `vessels=0.0,obstacles=0.0`.
+    #[arg(long, value_delimiter = ',')]
+    pub fixed_z: Vec<String>,
+    /// Env config (default: the checkpoint's, else the built-in defaults).
+    #[arg(long)]
+    pub env_config: Option<PathBuf>,
+    /// Take the most likely action instead of sampling (seeded) from the policy.
+    #[arg(long)]
+    pub greedy: bool,
+    /// Write eval.json and path diagrams of the first maps here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Path diagrams to write (with --out).
+    #[arg(long, default_value_t = 3)]
+    pub diagrams: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_fixed_z(items: &[String]) -> Result<BTreeMap<String, f64>> {
+    let mut map = BTreeMap::new();
+    for item in items {
+        let (k, v) = item.split_once('=').with_context(|| format!("--fixed-z `{item}`: expected name=value"))?;
+        let v: f64 = v.parse().with_context(|| format!("--fixed-z `{item}`: `{v}` is not a number"))?;
+        map.insert(k.to_string(), v);
+    }
+    Ok(map)
+}
+
+fn bar(total: u64) -> ProgressBar {
+    let pb = ProgressBar::new(total);
+    pb.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} updates  {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb
+}
+
+/// Writes eval.json and the first `diagrams` path diagrams into `out`.
+fn write_eval(out: &Path, report: &EvalReport, records: &[sacmrl_sim::episode::EpisodeRecord], diagrams: usize) -> Result<()> {
+    files::create_dir(out)?;
+    files::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(report)?.as_bytes())?;
+    for (k, rec) in records.iter().take(diagrams).enumerate() {
+        let d = sacmrl_train::figures::path_diagram(rec, &format!("{} — {}", rec.scenario.name, report.controller));
+        sacmrl_render::write_path_diagram_png(&d, &out.join(format!("map-{k:03}.png")), 1000)?;
+        sacmrl_render::write_path_diagram_svg(&d, &out.join(format!("map-{k:03}.svg")), 1000)?;
+    }
+    Ok(())
+}
+
+pub fn print_report(r: &EvalReport) {
+    println!(
+        "{}: {} maps, success {:.1}%, vessel collisions {}, obstacle collisions {}, out of area {}, timeouts {}, mean return {:.2}, min separation {:.0} m",
+        r.controller,
+        r.maps,
+        100.0 * r.success_rate,
+        r.vessel_collisions,
+        r.obstacle_collisions,
+        r.out_of_area,
+        r.timeouts,
+        r.mean_return,
+        r.min_separation_m
+    );
+}
+
+pub fn run_train(args: TrainArgs) -> Result<()> {
+    let mut config = match (&args.resume, &args.config) {
+        (Some(r), _) => checkpoint_config(r).with_context(|| format!("reading the config of checkpoint `{}`", r.display()))?,
+        (None, Some(c)) => TrainConfig::load(c)?,
+        (None, None) => bail!("give --config FILE or --resume DIR"),
+    };
+    if let Some(s) = args.seed {
+        if args.resume.is_some() {
+            bail!("--seed cannot change a resumed run (its seed is {})", config.seed);
+        }
+        config.seed = s;
+    }
+    if let Some(u) = args.updates {
+        config.run.updates = u;
+    }
+    if let Some(w) = args.workers {
+        config.run.workers = w;
+    }
+    let pb = bar(config.run.updates);
+    let mut sink = |p: &sacmrl_train::Progress| {
+        pb.set_position(p.update);
+        pb.set_message(format!(
+            "v{}  episodes {}  return {:.2}  collisions {:.0}%  success {:.0}%  {:.0} vessel-steps/s",
+            p.policy_version,
+            p.episodes,
+            p.mean_return,
+            100.0 * p.collision_rate,
+            100.0 * p.success_rate,
+            p.vessel_steps_per_sec
+        ));
+    };
+    let outcome = train(&config, &args.out, args.resume.as_deref(), &mut sink)?;
+    pb.finish();
+    println!(
+        "trained {} updates in {:.0} s (seed {}); checkpoint {}",
+        outcome.final_progress.update,
+        outcome.seconds,
+        config.seed,
+        outcome.checkpoint_dir.display()
+    );
+    if args.no_eval {
+        return Ok(());
+    }
+    let generator = config.eval.generator.clone().unwrap_or_else(|| config.task.generator.clone());
+    let fixed = config.eval.fixed_z.clone().unwrap_or_else(|| config.task.fixed_z.clone());
+    let maps = generate_maps(&generator, &fixed, config.eval.maps, config.eval.seed, &config.env)?;
+    let weights = checkpoint_weights(&outcome.checkpoint_dir)?;
+    let policy = EvalController::Policy { weights: Box::new(weights), comm_range_m: config.worker.comm_range_m, selection: config.eval.action_selection };
+    let (report, records) = evaluate(&config.env, &maps, &policy, config.eval.seed)?;
+    let (scripted, _) = evaluate(&config.env, &maps, &EvalController::Scripted(Controller::GoalSeeking), config.eval.seed)?;
+    println!("evaluation on {} unseen `{generator}` maps (seed {}):", maps.len(), config.eval.seed);
+    print_report(&report);
+    print_report(&scripted);
+    write_eval(&args.out.join("eval"), &report, &records, 3)?;
+    files::write_atomic(&args.out.join("eval").join("eval-goal-seeking.json"), serde_json::to_string_pretty(&scripted)?.as_bytes())?;
+    Ok(())
+}
+
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    let (controller, env, default_comm) = match (&args.checkpoint, &args.controller) {
+        (Some(ck), None) => {
+            let weights = checkpoint_weights(ck)?;
+            let cfg = if ck.is_file() { None } else { Some(checkpoint_config(ck)?) };
+            let env = match (&args.env_config, &cfg) {
+                (Some(p), _) => files::load_env_config(Some(p))?,
+                (None, Some(c)) => c.env.clone(),
+                (None, None) => EnvConfig::default(),
+            };
+            let comm = cfg.as_ref().map(|c| c.worker.comm_range_m).unwrap_or(2000.0);
+            let selection = if args.greedy { ActionSelection::Greedy } else { ActionSelection::Sample };
+            (EvalController::Policy { weights: Box::new(weights), comm_range_m: comm, selection }, env, comm)
+        }
+        (None, Some(name)) => {
+            let c = Controller::parse(name)?;
+            if c == Controller::Policy {
+                bail!("`--controller policy` needs --checkpoint");
+            }
+            (EvalController::Scripted(c), files::load_env_config(args.env_config.as_deref())?, 2000.0)
+        }
+        (None, None) => bail!("give --checkpoint PATH or --controller NAME"),
+        (Some(_), Some(_)) => unreachable!("clap rejects both"),
+    };
+    let _ = default_comm;
+    let maps: Vec<Arc<Scenario>> = match (&args.scenario, &args.generator) {
+        (Some(path), None) => vec![Arc::new(files::load_scenario(path, &env)?)],
+        (None, Some(g)) => generate_maps(g, &parse_fixed_z(&args.fixed_z)?, args.maps, args.seed, &env)?,
+        (None, None) => bail!("give --scenario FILE or --generator NAME"),
+        (Some(_), Some(_)) => unreachable!("clap rejects both"),
+    };
+    let (report, records) = evaluate(&env, &maps, &controller, args.seed)?;
+    if let Some(out) = &args.out {
+        write_eval(out, &report, &records, args.diagrams)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print_report(&report);
+    }
+    Ok(())
+}
