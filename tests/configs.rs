@@ -12,7 +12,8 @@ fn every_scenario_file_parses_and_validates() {
     let env = EnvConfig::default();
     for f in files {
         let text = std::fs::read_to_string(&f).unwrap();
-        Scenario::from_toml_str(&text, &f.display().to_string(), &env).unwrap_or_else(|e| panic!("{e}"));
+        Scenario::from_toml_str(&text, &f.display().to_string(), &env)
+            .unwrap_or_else(|e| panic!("{e}"));
     }
 }
 
@@ -31,10 +32,16 @@ fn every_env_config_parses() {
 fn a_wrong_scenario_fixture_names_the_bad_field_and_line() {
     let f = repo_root().join("tests/fixtures/bad-scenario.toml");
     let text = std::fs::read_to_string(&f).unwrap();
-    let err = Scenario::from_toml_str(&text, &f.display().to_string(), &EnvConfig::default()).unwrap_err().to_string();
+    let err = Scenario::from_toml_str(&text, &f.display().to_string(), &EnvConfig::default())
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("bad-scenario.toml"), "{err}");
     assert!(err.contains("speed_knots"), "{err}");
-    let line = text.lines().position(|l| l.starts_with("speed_knots")).unwrap() + 1;
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("speed_knots"))
+        .unwrap()
+        + 1;
     assert!(err.contains(&format!("line {line}")), "{err}");
 }
 
@@ -42,5 +49,8 @@ fn a_wrong_scenario_fixture_names_the_bad_field_and_line() {
 fn the_written_out_default_env_config_equals_the_built_in_defaults() {
     let f = repo_root().join("configs/env/default.toml");
     let text = std::fs::read_to_string(&f).unwrap();
-    assert_eq!(EnvConfig::from_toml_str(&text, "default.toml").unwrap(), EnvConfig::default());
+    assert_eq!(
+        EnvConfig::from_toml_str(&text, "default.toml").unwrap(),
+        EnvConfig::default()
+    );
 }

@@ -33,8 +33,8 @@ use sacmrl_rollout::MetaRollout;
 
 use crate::model::{ModelError, PolicyNet, SequenceInputs, gate_classifier_loss};
 use crate::objectives::{
-    Baseline, InnerLossConfig, ObjectiveError, OuterCombination, gae, inner_loss, log_prob_and_entropy,
-    sgmra_surrogate, soft_risk_alpha, tail_sample_weights,
+    Baseline, InnerLossConfig, ObjectiveError, OuterCombination, gae, inner_loss,
+    log_prob_and_entropy, sgmra_surrogate, soft_risk_alpha, tail_sample_weights,
 };
 
 /// Errors of the learner.
@@ -47,7 +47,11 @@ pub enum LearnerError {
     #[error(transparent)]
     Torch(#[from] tch::TchError),
     #[error("learner config field `{field}` = {value}: {message}")]
-    Config { field: &'static str, value: String, message: String },
+    Config {
+        field: &'static str,
+        value: String,
+        message: String,
+    },
     #[error("batch: {0}")]
     Batch(String),
     #[error("checkpoint `{path}`: {message}")]
@@ -172,13 +176,31 @@ impl Default for LearnerConfig {
 
 impl LearnerConfig {
     pub fn validate(&self) -> Result<(), LearnerError> {
-        let bad = |field: &'static str, value: String, message: &str| LearnerError::Config { field, value, message: message.into() };
-        for (field, v) in [("lr_policy", self.lr_policy), ("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("classifier_lr", self.classifier_lr), ("max_grad_norm", self.max_grad_norm)] {
+        let bad = |field: &'static str, value: String, message: &str| LearnerError::Config {
+            field,
+            value,
+            message: message.into(),
+        };
+        for (field, v) in [
+            ("lr_policy", self.lr_policy),
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("classifier_lr", self.classifier_lr),
+            ("max_grad_norm", self.max_grad_norm),
+        ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(bad(field, v.to_string(), "must be a positive finite number"));
+                return Err(bad(
+                    field,
+                    v.to_string(),
+                    "must be a positive finite number",
+                ));
             }
         }
-        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda), ("soft_risk_fraction", self.soft_risk_fraction)] {
+        for (field, v) in [
+            ("gamma", self.gamma),
+            ("gae_lambda", self.gae_lambda),
+            ("soft_risk_fraction", self.soft_risk_fraction),
+        ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(bad(field, v.to_string(), "must be in [0, 1]"));
             }
@@ -186,7 +208,11 @@ impl LearnerConfig {
         if !(self.alpha > 0.0 && self.alpha <= 1.0) {
             return Err(bad("alpha", self.alpha.to_string(), "must be in (0, 1]"));
         }
-        for (field, v) in [("epochs", self.epochs), ("minibatch_chunks", self.minibatch_chunks), ("meta_rollouts_per_update", self.meta_rollouts_per_update)] {
+        for (field, v) in [
+            ("epochs", self.epochs),
+            ("minibatch_chunks", self.minibatch_chunks),
+            ("meta_rollouts_per_update", self.meta_rollouts_per_update),
+        ] {
             if v == 0 {
                 return Err(bad(field, "0".into(), "must be ≥ 1"));
             }
@@ -236,7 +262,12 @@ impl Adam {
     fn new(params: Vec<(String, Tensor, f64)>) -> Self {
         let m = params.iter().map(|(_, p, _)| p.zeros_like()).collect();
         let v = params.iter().map(|(_, p, _)| p.zeros_like()).collect();
-        Self { params, m, v, step: 0 }
+        Self {
+            params,
+            m,
+            v,
+            step: 0,
+        }
     }
 
     fn zero_grad(&mut self) {
@@ -303,6 +334,9 @@ pub struct Learner {
     rng: ChaCha8Rng,
     device: Device,
 }
+
+/// GAE targets of one chunk: (advantages, returns), each `[S_c, V]`.
+type ChunkTargets = (Vec<f32>, Vec<f32>);
 
 /// The padded tensors of a batch of chunks.
 struct ChunkTensors {
@@ -381,9 +415,13 @@ impl Learner {
 
     /// GAE for every acting step of a meta-rollout, in chunk layout: (advantages, returns) per
     /// chunk, `[S_c, V]` each.
-    fn advantages(&self, m: &MetaRollout) -> Result<Vec<(Vec<f32>, Vec<f32>)>, LearnerError> {
+    fn advantages(&self, m: &MetaRollout) -> Result<Vec<ChunkTargets>, LearnerError> {
         let v_n = m.chunks.first().map(|c| c.n_vessels).unwrap_or(0);
-        let mut out: Vec<(Vec<f32>, Vec<f32>)> = m.chunks.iter().map(|c| (vec![0.0; c.steps * v_n], vec![0.0; c.steps * v_n])).collect();
+        let mut out: Vec<ChunkTargets> = m
+            .chunks
+            .iter()
+            .map(|c| (vec![0.0; c.steps * v_n], vec![0.0; c.steps * v_n]))
+            .collect();
         for v in 0..v_n {
             let mut idx = Vec::new();
             let (mut rewards, mut values, mut dones) = (Vec::new(), Vec::new(), Vec::new());
@@ -401,7 +439,14 @@ impl Learner {
             if idx.is_empty() {
                 continue;
             }
-            let (adv, ret) = gae(&rewards, &values, 0.0, &dones, self.config.gamma as f32, self.config.gae_lambda as f32)?;
+            let (adv, ret) = gae(
+                &rewards,
+                &values,
+                0.0,
+                &dones,
+                self.config.gamma as f32,
+                self.config.gae_lambda as f32,
+            )?;
             for (n, &(ci, k)) in idx.iter().enumerate() {
                 out[ci].0[k] = adv[n];
                 out[ci].1[k] = ret[n];
@@ -414,7 +459,7 @@ impl Learner {
         &self,
         batch: &[MetaRollout],
         chunk_ids: &[(usize, usize)],
-        gae_out: &[Vec<(Vec<f32>, Vec<f32>)>],
+        gae_out: &[Vec<ChunkTargets>],
         len: usize,
     ) -> ChunkTensors {
         let first = &batch[chunk_ids[0].0].chunks[chunk_ids[0].1];
@@ -447,7 +492,8 @@ impl Learner {
                     prev_action[dst] = c.prev_action[src];
                     prev_reward[dst] = c.prev_reward[src];
                     prev_done[dst] = c.prev_done[src];
-                    comm[dst * v_n..(dst + 1) * v_n].copy_from_slice(&c.comm_mask[src * v_n..(src + 1) * v_n]);
+                    comm[dst * v_n..(dst + 1) * v_n]
+                        .copy_from_slice(&c.comm_mask[src * v_n..(src + 1) * v_n]);
                     active[dst] = c.active[src];
                     action[dst] = c.action[src].max(0);
                     blp[dst] = c.behaviour_log_prob[src];
@@ -482,29 +528,66 @@ impl Learner {
 
     /// One update on a batch of whole meta-rollouts; `progress` ∈ [0, 1] is the share of
     /// training done (for the soft-risk α schedule).
-    pub fn update(&mut self, batch: &[MetaRollout], progress: f64) -> Result<UpdateStats, LearnerError> {
+    pub fn update(
+        &mut self,
+        batch: &[MetaRollout],
+        progress: f64,
+    ) -> Result<UpdateStats, LearnerError> {
         if batch.is_empty() {
             return Err(LearnerError::Batch("no meta-rollouts".into()));
         }
-        let v_n = batch[0].chunks.first().map(|c| c.n_vessels).ok_or_else(|| LearnerError::Batch("meta-rollout without chunks".into()))?;
-        if batch.iter().flat_map(|m| &m.chunks).any(|c| c.n_vessels != v_n) {
-            return Err(LearnerError::Batch("chunks with different vessel counts in one batch".into()));
+        let v_n = batch[0]
+            .chunks
+            .first()
+            .map(|c| c.n_vessels)
+            .ok_or_else(|| LearnerError::Batch("meta-rollout without chunks".into()))?;
+        if batch
+            .iter()
+            .flat_map(|m| &m.chunks)
+            .any(|c| c.n_vessels != v_n)
+        {
+            return Err(LearnerError::Batch(
+                "chunks with different vessel counts in one batch".into(),
+            ));
         }
-        let gae_out: Vec<_> = batch.iter().map(|m| self.advantages(m)).collect::<Result<_, _>>()?;
-        let mut chunk_ids: Vec<(usize, usize)> = batch.iter().enumerate().flat_map(|(mi, m)| (0..m.chunks.len()).map(move |ci| (mi, ci))).collect();
-        let max_len = batch.iter().flat_map(|m| &m.chunks).map(|c| c.steps).max().unwrap_or(1);
+        let gae_out: Vec<_> = batch
+            .iter()
+            .map(|m| self.advantages(m))
+            .collect::<Result<_, _>>()?;
+        let mut chunk_ids: Vec<(usize, usize)> = batch
+            .iter()
+            .enumerate()
+            .flat_map(|(mi, m)| (0..m.chunks.len()).map(move |ci| (mi, ci)))
+            .collect();
+        let max_len = batch
+            .iter()
+            .flat_map(|m| &m.chunks)
+            .map(|c| c.steps)
+            .max()
+            .unwrap_or(1);
 
         // SGMRA quantities over the whole batch.
         let n = batch.len();
         let task_returns: Vec<f64> = batch.iter().map(|m| m.meta_return).collect();
         let weights: Vec<f64> = batch.iter().map(|m| m.importance_weight).collect();
-        let alpha = soft_risk_alpha(progress.clamp(0.0, 1.0), self.config.alpha, self.config.soft_risk_fraction)?;
+        let alpha = soft_risk_alpha(
+            progress.clamp(0.0, 1.0),
+            self.config.alpha,
+            self.config.soft_risk_fraction,
+        )?;
         let agent_steps: u64 = batch.iter().map(|m| m.agent_steps).sum();
         let mean_steps = (agent_steps as f64 / n as f64).max(1.0);
         let mean_r = task_returns.iter().sum::<f64>() / n as f64;
-        let std_r = (task_returns.iter().map(|r| (r - mean_r).powi(2)).sum::<f64>() / n as f64).sqrt();
+        let std_r = (task_returns
+            .iter()
+            .map(|r| (r - mean_r).powi(2))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
         let sgmra_scale = 1.0 / (mean_steps * (std_r + 1e-3));
-        let returns_t = Tensor::from_slice(&task_returns).view([n as i64, 1]).to_device(self.device);
+        let returns_t = Tensor::from_slice(&task_returns)
+            .view([n as i64, 1])
+            .to_device(self.device);
         let weights_t = Tensor::from_slice(&weights).to_device(self.device);
         let tail_weights = if self.config.outer.uses_tail_weights() {
             Some(tail_sample_weights(&task_returns, &weights, alpha)?)
@@ -512,7 +595,13 @@ impl Learner {
             None
         };
 
-        let mut stats = UpdateStats { meta_rollouts: n, agent_steps, alpha, mean_return: mean_r, ..Default::default() };
+        let mut stats = UpdateStats {
+            meta_rollouts: n,
+            agent_steps,
+            alpha,
+            mean_return: mean_r,
+            ..Default::default()
+        };
         let mut count = 0.0;
         for _ in 0..self.config.epochs {
             chunk_ids.shuffle(&mut self.rng);
@@ -521,7 +610,8 @@ impl Learner {
                 let (l, b) = (max_len as i64, mb.len() as i64);
                 // Unroll with the worker's rule: non-acting slots keep their state.
                 let mut h = t.h0.shallow_clone();
-                let (mut logits, mut values, mut vcomm, mut vnocomm, mut gates) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+                let (mut logits, mut values, mut vcomm, mut vnocomm, mut gates) =
+                    (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
                 for s in 0..l {
                     let out = self.net.forward_step(&t.inputs.step(s), &h)?;
                     let act = t.active.select(0, s).unsqueeze(-1);
@@ -539,7 +629,12 @@ impl Learner {
                 let (lp, ent) = log_prob_and_entropy(&logits, &t.action.view([-1]))?;
                 let sample_weight = tail_weights.as_ref().map(|w| {
                     let per_chunk: Vec<f32> = mb.iter().map(|&(mi, _)| w[mi]).collect();
-                    Tensor::from_slice(&per_chunk).view([1, b, 1]).expand([l, b, v_n as i64], false).contiguous().view([-1]).to_device(self.device)
+                    Tensor::from_slice(&per_chunk)
+                        .view([1, b, 1])
+                        .expand([l, b, v_n as i64], false)
+                        .contiguous()
+                        .view([-1])
+                        .to_device(self.device)
                 });
                 let inner = inner_loss(
                     &self.config.inner,
@@ -555,9 +650,23 @@ impl Learner {
                 )?;
                 let sgmra = if self.config.outer.uses_sgmra() {
                     // Σ over the minibatch's steps of each meta-rollout's log-probs → [N, 1].
-                    let per_chunk = (lp.view([l, b, v_n as i64]) * &t.active).sum_dim_intlist([0i64, 2].as_slice(), false, Kind::Float);
-                    let sums = Tensor::zeros([n as i64], (Kind::Float, self.device)).index_add(0, &t.meta_index, &per_chunk);
-                    let out = sgmra_surrogate(&returns_t, &weights_t, &(sums.view([n as i64, 1]) * sgmra_scale), alpha, self.config.baseline)?;
+                    let per_chunk = (lp.view([l, b, v_n as i64]) * &t.active).sum_dim_intlist(
+                        [0i64, 2].as_slice(),
+                        false,
+                        Kind::Float,
+                    );
+                    let sums = Tensor::zeros([n as i64], (Kind::Float, self.device)).index_add(
+                        0,
+                        &t.meta_index,
+                        &per_chunk,
+                    );
+                    let out = sgmra_surrogate(
+                        &returns_t,
+                        &weights_t,
+                        &(sums.view([n as i64, 1]) * sgmra_scale),
+                        alpha,
+                        self.config.baseline,
+                    )?;
                     stats.quantile = out.quantile;
                     stats.cvar = out.cvar_estimate;
                     Some(out.loss)
@@ -610,7 +719,10 @@ impl Learner {
 
     /// Writes weights, optimiser moments and counters to `dir/learner.ot` (+ `learner.json`).
     pub fn save(&self, dir: &Path) -> Result<(), LearnerError> {
-        let err = |message: String| LearnerError::Checkpoint { path: dir.display().to_string(), message };
+        let err = |message: String| LearnerError::Checkpoint {
+            path: dir.display().to_string(),
+            message,
+        };
         let mut named: Vec<(String, Tensor)> = Vec::new();
         for (i, (name, p, _)) in self.adam.params.iter().enumerate() {
             named.push((format!("param.{name}"), p.shallow_clone()));
@@ -621,27 +733,40 @@ impl Learner {
         Tensor::save_multi(&named, &tmp).map_err(|e| err(e.to_string()))?;
         std::fs::rename(&tmp, dir.join("learner.ot")).map_err(|e| err(e.to_string()))?;
         let counters = serde_json::json!({ "policy_version": self.policy_version, "updates": self.updates, "adam_step": self.adam.step });
-        std::fs::write(dir.join("learner.json"), counters.to_string()).map_err(|e| err(e.to_string()))?;
+        std::fs::write(dir.join("learner.json"), counters.to_string())
+            .map_err(|e| err(e.to_string()))?;
         Ok(())
     }
 
     /// Restores what [`Learner::save`] wrote (same model config).
     pub fn load(&mut self, dir: &Path) -> Result<(), LearnerError> {
-        let err = |message: String| LearnerError::Checkpoint { path: dir.display().to_string(), message };
-        let named = Tensor::load_multi_with_device(dir.join("learner.ot"), self.device).map_err(|e| err(e.to_string()))?;
+        let err = |message: String| LearnerError::Checkpoint {
+            path: dir.display().to_string(),
+            message,
+        };
+        let named = Tensor::load_multi_with_device(dir.join("learner.ot"), self.device)
+            .map_err(|e| err(e.to_string()))?;
         let map: std::collections::HashMap<String, Tensor> = named.into_iter().collect();
         tch::no_grad(|| -> Result<(), LearnerError> {
             for (i, (name, p, _)) in self.adam.params.iter_mut().enumerate() {
-                let get = |prefix: &str| map.get(&format!("{prefix}.{name}")).ok_or_else(|| err(format!("missing tensor `{prefix}.{name}`")));
+                let get = |prefix: &str| {
+                    map.get(&format!("{prefix}.{name}"))
+                        .ok_or_else(|| err(format!("missing tensor `{prefix}.{name}`")))
+                };
                 p.copy_(get("param")?);
                 self.adam.m[i].copy_(get("adam_m")?);
                 self.adam.v[i].copy_(get("adam_v")?);
             }
             Ok(())
         })?;
-        let text = std::fs::read_to_string(dir.join("learner.json")).map_err(|e| err(e.to_string()))?;
+        let text =
+            std::fs::read_to_string(dir.join("learner.json")).map_err(|e| err(e.to_string()))?;
         let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
-        let field = |k: &str| v.get(k).and_then(|x| x.as_u64()).ok_or_else(|| err(format!("learner.json lacks `{k}`")));
+        let field = |k: &str| {
+            v.get(k)
+                .and_then(|x| x.as_u64())
+                .ok_or_else(|| err(format!("learner.json lacks `{k}`")))
+        };
         self.policy_version = field("policy_version")?;
         self.updates = field("updates")?;
         self.adam.step = field("adam_step")? as i64;

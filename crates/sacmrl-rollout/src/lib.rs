@@ -22,9 +22,13 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use sacmrl_infer::{InferError, Policy, PolicyWeights, StepInputs, StepOutputs, greedy_action, sample_action};
+use sacmrl_infer::{
+    InferError, Policy, PolicyWeights, StepInputs, StepOutputs, greedy_action, sample_action,
+};
 use sacmrl_scheduler::{SchedulerError, TaskSpec};
-use sacmrl_sim::{BatchEnv, EnvConfig, EpisodeSummary, Scenario, ScenarioSource, SimError, StepOutput};
+use sacmrl_sim::{
+    BatchEnv, EnvConfig, EpisodeSummary, Scenario, ScenarioSource, SimError, StepOutput,
+};
 
 /// Errors of the rollout role.
 #[derive(Debug, thiserror::Error)]
@@ -38,7 +42,10 @@ pub enum RolloutError {
     #[error("policy obs_dim {policy} does not match the environment's {env}")]
     ObsDim { policy: usize, env: usize },
     #[error("worker config field `{field}`: {message}")]
-    Config { field: &'static str, message: String },
+    Config {
+        field: &'static str,
+        message: String,
+    },
 }
 
 /// How acting vessels choose among the five rudder commands.
@@ -240,21 +247,35 @@ impl RolloutWorker {
         supplier: &mut dyn TaskSupplier,
     ) -> Result<Self, RolloutError> {
         if config.n_envs == 0 {
-            return Err(RolloutError::Config { field: "n_envs", message: "must be ≥ 1".into() });
+            return Err(RolloutError::Config {
+                field: "n_envs",
+                message: "must be ≥ 1".into(),
+            });
         }
         if config.chunk_steps == 0 {
-            return Err(RolloutError::Config { field: "chunk_steps", message: "must be ≥ 1".into() });
+            return Err(RolloutError::Config {
+                field: "chunk_steps",
+                message: "must be ≥ 1".into(),
+            });
         }
         let policy = Policy::new(weights)?;
         let obs_dim = env_config.obs_dim();
         if policy.config().obs_dim != obs_dim {
-            return Err(RolloutError::ObsDim { policy: policy.config().obs_dim, env: obs_dim });
+            return Err(RolloutError::ObsDim {
+                policy: policy.config().obs_dim,
+                env: obs_dim,
+            });
         }
         let mut tasks = Vec::with_capacity(config.n_envs);
         for _ in 0..config.n_envs {
             tasks.push(supplier.next_task()?);
         }
-        let mut env = BatchEnv::new(env_config, config.n_envs, max_vessels, tasks[0].scenario.clone())?;
+        let mut env = BatchEnv::new(
+            env_config,
+            config.n_envs,
+            max_vessels,
+            tasks[0].scenario.clone(),
+        )?;
         for (e, t) in tasks.iter().enumerate() {
             env.reset_env(e, t.scenario.clone())?;
         }
@@ -263,7 +284,13 @@ impl RolloutWorker {
         let n_slots = config.n_envs * max_vessels;
         let states = tasks
             .into_iter()
-            .map(|task| EnvState { task, episode_in_task: 0, episodes: Vec::new(), recording: Recording::default(), next_task: None })
+            .map(|task| EnvState {
+                task,
+                episode_in_task: 0,
+                episodes: Vec::new(),
+                recording: Recording::default(),
+                next_task: None,
+            })
             .collect();
         Ok(Self {
             config,
@@ -291,7 +318,10 @@ impl RolloutWorker {
     pub fn set_policy(&mut self, weights: &PolicyWeights) -> Result<(), RolloutError> {
         let policy = Policy::new(weights)?;
         if policy.config() != self.policy.config() {
-            return Err(RolloutError::Config { field: "policy", message: "new weights have a different model config".into() });
+            return Err(RolloutError::Config {
+                field: "policy",
+                message: "new weights have a different model config".into(),
+            });
         }
         self.policy = policy;
         Ok(())
@@ -308,12 +338,20 @@ impl RolloutWorker {
     fn write_comm_mask(&mut self) {
         let v_n = self.n_vessels;
         for e in 0..self.config.n_envs {
-            comm_mask_for_env(&self.env, e, self.config.comm_range_m, &mut self.comm_mask[e * v_n * v_n..(e + 1) * v_n * v_n]);
+            comm_mask_for_env(
+                &self.env,
+                e,
+                self.config.comm_range_m,
+                &mut self.comm_mask[e * v_n * v_n..(e + 1) * v_n * v_n],
+            );
         }
     }
 
     /// One decision step of every environment; returns the meta-rollouts that finished.
-    pub fn step(&mut self, supplier: &mut dyn TaskSupplier) -> Result<Vec<MetaRollout>, RolloutError> {
+    pub fn step(
+        &mut self,
+        supplier: &mut dyn TaskSupplier,
+    ) -> Result<Vec<MetaRollout>, RolloutError> {
         let v_n = self.n_vessels;
         let h_dim = self.hidden;
         let obs_dim = self.env.obs_dim();
@@ -328,14 +366,19 @@ impl RolloutWorker {
             prev_done: &self.prev_done,
             comm_mask: &self.comm_mask,
         };
-        self.policy.forward_step(&inputs, &self.h, &mut self.policy_out)?;
+        self.policy
+            .forward_step(&inputs, &self.h, &mut self.policy_out)?;
         let n_actions = self.policy.config().n_actions;
         let version = self.policy.policy_version();
         let greedy = self.config.action_selection == ActionSelection::Greedy;
         for slot in 0..n_envs * v_n {
             if self.env_out.agent_active[slot] {
                 let logits = &self.policy_out.logits()[slot * n_actions..(slot + 1) * n_actions];
-                let (a, lp) = if greedy { greedy_action(logits) } else { sample_action(logits, &mut self.rng) };
+                let (a, lp) = if greedy {
+                    greedy_action(logits)
+                } else {
+                    sample_action(logits, &mut self.rng)
+                };
                 self.actions[slot] = a as u8;
                 self.chosen[slot] = a as i64;
                 self.log_prob[slot] = lp;
@@ -350,18 +393,30 @@ impl RolloutWorker {
         for e in 0..n_envs {
             let rec = &mut self.states[e].recording;
             let slots = e * v_n..(e + 1) * v_n;
-            if rec.steps % chunk_steps == 0 {
-                rec.h_at_chunk_start.push(self.h[slots.start * h_dim..slots.end * h_dim].to_vec());
+            if rec.steps.is_multiple_of(chunk_steps) {
+                rec.h_at_chunk_start
+                    .push(self.h[slots.start * h_dim..slots.end * h_dim].to_vec());
             }
-            rec.obs.extend_from_slice(&self.env_out.obs[slots.start * obs_dim..slots.end * obs_dim]);
-            rec.prev_action.extend_from_slice(&self.prev_action[slots.clone()]);
-            rec.prev_reward.extend_from_slice(&self.prev_reward[slots.clone()]);
-            rec.prev_done.extend_from_slice(&self.prev_done[slots.clone()]);
-            rec.comm_mask.extend_from_slice(&self.comm_mask[slots.start * v_n..slots.end * v_n]);
-            rec.active.extend(self.env_out.agent_active[slots.clone()].iter().map(|&a| if a { 1.0 } else { 0.0 }));
+            rec.obs
+                .extend_from_slice(&self.env_out.obs[slots.start * obs_dim..slots.end * obs_dim]);
+            rec.prev_action
+                .extend_from_slice(&self.prev_action[slots.clone()]);
+            rec.prev_reward
+                .extend_from_slice(&self.prev_reward[slots.clone()]);
+            rec.prev_done
+                .extend_from_slice(&self.prev_done[slots.clone()]);
+            rec.comm_mask
+                .extend_from_slice(&self.comm_mask[slots.start * v_n..slots.end * v_n]);
+            rec.active.extend(
+                self.env_out.agent_active[slots.clone()]
+                    .iter()
+                    .map(|&a| if a { 1.0 } else { 0.0 }),
+            );
             rec.action.extend_from_slice(&self.chosen[slots.clone()]);
-            rec.log_prob.extend_from_slice(&self.log_prob[slots.clone()]);
-            rec.value.extend_from_slice(&self.policy_out.value()[slots.clone()]);
+            rec.log_prob
+                .extend_from_slice(&self.log_prob[slots.clone()]);
+            rec.value
+                .extend_from_slice(&self.policy_out.value()[slots.clone()]);
             rec.versions.push(version);
             rec.steps += 1;
         }
@@ -369,14 +424,20 @@ impl RolloutWorker {
         self.h_next.copy_from_slice(self.policy_out.h_next());
         for slot in 0..n_envs * v_n {
             if self.env_out.agent_active[slot] {
-                self.h[slot * h_dim..(slot + 1) * h_dim].copy_from_slice(&self.h_next[slot * h_dim..(slot + 1) * h_dim]);
+                self.h[slot * h_dim..(slot + 1) * h_dim]
+                    .copy_from_slice(&self.h_next[slot * h_dim..(slot + 1) * h_dim]);
             }
         }
         let acted: Vec<bool> = self.env_out.agent_active.clone();
 
         // Step the environments; episode ends call the meta source.
-        let mut source = MetaSource { states: &mut self.states, supplier, error: None };
-        self.env.step(&self.actions, &mut self.env_out, Some(&mut source))?;
+        let mut source = MetaSource {
+            states: &mut self.states,
+            supplier,
+            error: None,
+        };
+        self.env
+            .step(&self.actions, &mut self.env_out, Some(&mut source))?;
         if let Some(e) = source.error.take() {
             return Err(e);
         }
@@ -385,14 +446,25 @@ impl RolloutWorker {
         let mut finished = Vec::new();
         for summary in self.env_out.finished.drain(..) {
             let e = summary.env_index;
-            self.states[e].recording.vessel_steps += summary.vessels.iter().map(|v| u64::from(v.steps)).sum::<u64>();
+            self.states[e].recording.vessel_steps += summary
+                .vessels
+                .iter()
+                .map(|v| u64::from(v.steps))
+                .sum::<u64>();
             self.states[e].episodes.push(summary);
         }
         for e in 0..n_envs {
             for v in 0..v_n {
                 let slot = e * v_n + v;
                 let (r, d) = if acted[slot] {
-                    (self.env_out.reward[slot], if self.env_out.vessel_done[slot] { 1.0 } else { 0.0 })
+                    (
+                        self.env_out.reward[slot],
+                        if self.env_out.vessel_done[slot] {
+                            1.0
+                        } else {
+                            0.0
+                        },
+                    )
                 } else {
                     (0.0, 0.0)
                 };
@@ -411,7 +483,15 @@ impl RolloutWorker {
                 let recording = std::mem::take(&mut st.recording);
                 let episodes = std::mem::take(&mut st.episodes);
                 st.episode_in_task = 0;
-                finished.push(finish_meta_rollout(old_task, recording, episodes, v_n, obs_dim, h_dim, chunk_steps));
+                finished.push(finish_meta_rollout(
+                    old_task,
+                    recording,
+                    episodes,
+                    v_n,
+                    obs_dim,
+                    h_dim,
+                    chunk_steps,
+                ));
                 // A new task starts with a fresh recurrent state and no previous step.
                 let slots = e * v_n..(e + 1) * v_n;
                 self.h[slots.start * h_dim..slots.end * h_dim].fill(0.0);
@@ -465,7 +545,12 @@ pub struct PolicyChooser {
 }
 
 impl PolicyChooser {
-    pub fn new(weights: &PolicyWeights, selection: ActionSelection, comm_range_m: f64, seed: u64) -> Result<Self, RolloutError> {
+    pub fn new(
+        weights: &PolicyWeights,
+        selection: ActionSelection,
+        comm_range_m: f64,
+        seed: u64,
+    ) -> Result<Self, RolloutError> {
         Ok(Self {
             policy: Policy::new(weights)?,
             out: StepOutputs::new(),
@@ -485,6 +570,8 @@ impl PolicyChooser {
 }
 
 impl sacmrl_sim::episode::ActionChooser for PolicyChooser {
+    // Slot-indexed loops over several parallel per-slot arrays.
+    #[allow(clippy::needless_range_loop)]
     fn choose(&mut self, env: &BatchEnv, out: &StepOutput, actions: &mut [u8]) {
         let v_n = env.max_vessels();
         let h_dim = self.policy.config().gru_hidden;
@@ -516,7 +603,9 @@ impl sacmrl_sim::episode::ActionChooser for PolicyChooser {
             prev_done: &self.prev_done,
             comm_mask: &self.comm,
         };
-        self.policy.forward_step(&inputs, &self.h, &mut self.out).expect("policy and environment sizes agree");
+        self.policy
+            .forward_step(&inputs, &self.h, &mut self.out)
+            .expect("policy and environment sizes agree");
         let n_actions = self.policy.config().n_actions;
         for v in 0..v_n {
             self.acted[v] = out.agent_active[v];
@@ -528,7 +617,8 @@ impl sacmrl_sim::episode::ActionChooser for PolicyChooser {
                 };
                 actions[v] = a as u8;
                 self.last_action[v] = a as i64;
-                self.h[v * h_dim..(v + 1) * h_dim].copy_from_slice(&self.out.h_next()[v * h_dim..(v + 1) * h_dim]);
+                self.h[v * h_dim..(v + 1) * h_dim]
+                    .copy_from_slice(&self.out.h_next()[v * h_dim..(v + 1) * h_dim]);
             }
         }
     }
@@ -546,8 +636,17 @@ fn finish_meta_rollout(
     let meta_return = episodes
         .iter()
         .map(|ep| {
-            let agents: Vec<f64> = ep.vessels.iter().filter(|v| v.is_agent).map(|v| v.episode_return).collect();
-            if agents.is_empty() { 0.0 } else { agents.iter().sum::<f64>() / agents.len() as f64 }
+            let agents: Vec<f64> = ep
+                .vessels
+                .iter()
+                .filter(|v| v.is_agent)
+                .map(|v| v.episode_return)
+                .collect();
+            if agents.is_empty() {
+                0.0
+            } else {
+                agents.iter().sum::<f64>() / agents.len() as f64
+            }
         })
         .sum();
     let agent_steps = rec.active.iter().filter(|&&a| a > 0.5).count() as u64;
@@ -610,13 +709,23 @@ mod tests {
 
     fn setup(episodes: u32) -> (RolloutWorker, Sched) {
         let env = EnvConfig::default();
-        let config = TaskConfig { generator: "water-area-a".into(), episodes_per_task: episodes, fixed_z: Default::default() };
+        let config = TaskConfig {
+            generator: "water-area-a".into(),
+            episodes_per_task: episodes,
+            fixed_z: Default::default(),
+        };
         let sched = Scheduler::new(config, &toml::Table::new(), env.clone(), 1).unwrap();
         let max_v = sched.max_vessels();
         let mut sched = Sched(sched);
         let model = ModelConfig::with_defaults(env.obs_dim());
-        let weights = PolicyWeights::random_uniform(model, 0, 0.1, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
-        let cfg = WorkerConfig { n_envs: 4, chunk_steps: 16, ..WorkerConfig::default() };
+        let weights =
+            PolicyWeights::random_uniform(model, 0, 0.1, &mut ChaCha8Rng::seed_from_u64(3))
+                .unwrap();
+        let cfg = WorkerConfig {
+            n_envs: 4,
+            chunk_steps: 16,
+            ..WorkerConfig::default()
+        };
         let worker = RolloutWorker::new(cfg, env, max_v, &weights, 9, &mut sched).unwrap();
         (worker, sched)
     }
@@ -635,7 +744,10 @@ mod tests {
         for m in &done {
             assert_eq!(m.episodes.len(), 2);
             let total_steps: usize = m.chunks.iter().map(|c| c.steps).sum();
-            assert_eq!(total_steps as u32, m.episodes.iter().map(|e| e.steps).sum::<u32>());
+            assert_eq!(
+                total_steps as u32,
+                m.episodes.iter().map(|e| e.steps).sum::<u32>()
+            );
             for (i, c) in m.chunks.iter().enumerate() {
                 assert_eq!(c.chunk_index as usize, i);
                 assert!(c.steps <= 16);
@@ -653,13 +765,30 @@ mod tests {
             }
             // A meta-rollout starts with no previous action and a zero recurrent state.
             let first = &m.chunks[0];
-            assert!(first.prev_action[..first.n_vessels].iter().all(|&a| a == -1));
+            assert!(
+                first.prev_action[..first.n_vessels]
+                    .iter()
+                    .all(|&a| a == -1)
+            );
             assert!(first.h0.iter().all(|&h| h == 0.0));
             // The per-episode returns add up to the recorded rewards.
-            let rewards: f64 = m.chunks.iter().flat_map(|c| c.reward.iter()).map(|&r| f64::from(r)).sum();
-            let agent_returns: f64 =
-                m.episodes.iter().flat_map(|e| e.vessels.iter()).filter(|v| v.is_agent).map(|v| v.episode_return).sum();
-            assert!((rewards - agent_returns).abs() < 1e-2 * (1.0 + agent_returns.abs()), "{rewards} vs {agent_returns}");
+            let rewards: f64 = m
+                .chunks
+                .iter()
+                .flat_map(|c| c.reward.iter())
+                .map(|&r| f64::from(r))
+                .sum();
+            let agent_returns: f64 = m
+                .episodes
+                .iter()
+                .flat_map(|e| e.vessels.iter())
+                .filter(|v| v.is_agent)
+                .map(|v| v.episode_return)
+                .sum();
+            assert!(
+                (rewards - agent_returns).abs() < 1e-2 * (1.0 + agent_returns.abs()),
+                "{rewards} vs {agent_returns}"
+            );
         }
     }
 

@@ -132,10 +132,18 @@ fn mix_seed(seed: u64, task_id: u64) -> u64 {
 impl Scheduler {
     /// `sampler` is the `[sampler]` table of a training config without `dims` (filled in here
     /// from the generator's free dimensions).
-    pub fn new(config: TaskConfig, sampler: &toml::Table, env: EnvConfig, seed: u64) -> Result<Self, SchedulerError> {
+    pub fn new(
+        config: TaskConfig,
+        sampler: &toml::Table,
+        env: EnvConfig,
+        seed: u64,
+    ) -> Result<Self, SchedulerError> {
         let generator = generators::by_name(&config.generator)?;
         if config.episodes_per_task == 0 {
-            return Err(SchedulerError::Config { field: "episodes_per_task".into(), message: "must be ≥ 1".into() });
+            return Err(SchedulerError::Config {
+                field: "episodes_per_task".into(),
+                message: "must be ≥ 1".into(),
+            });
         }
         let dims = generator.dims();
         let mut fixed = vec![None; dims.len()];
@@ -151,7 +159,10 @@ impl Scheduler {
                 });
             };
             if !(0.0..=1.0).contains(&value) {
-                return Err(SchedulerError::Config { field: format!("fixed_z.{name}"), message: format!("{value} is outside [0, 1]") });
+                return Err(SchedulerError::Config {
+                    field: format!("fixed_z.{name}"),
+                    message: format!("{value} is outside [0, 1]"),
+                });
             }
             fixed[i] = Some(value);
         }
@@ -164,11 +175,26 @@ impl Scheduler {
             });
         }
         table.insert("dims".into(), toml::Value::Integer(free as i64));
-        let tshr_config: TshrConfig = table
-            .try_into()
-            .map_err(|e: toml::de::Error| SchedulerError::Config { field: "sampler".into(), message: e.to_string() })?;
+        let tshr_config: TshrConfig =
+            table
+                .try_into()
+                .map_err(|e: toml::de::Error| SchedulerError::Config {
+                    field: "sampler".into(),
+                    message: e.to_string(),
+                })?;
         let sampler = TshrSampler::new(tshr_config, seed)?;
-        Ok(Self { config, env, generator, fixed, sampler, seed, leases: BTreeMap::new(), issued: 0, completed: 0, expired: 0 })
+        Ok(Self {
+            config,
+            env,
+            generator,
+            fixed,
+            sampler,
+            seed,
+            leases: BTreeMap::new(),
+            issued: 0,
+            completed: 0,
+            expired: 0,
+        })
     }
 
     pub fn generator(&self) -> &dyn ScenarioGenerator {
@@ -182,12 +208,17 @@ impl Scheduler {
 
     fn full_z(&self, free_z: &[f64]) -> Vec<f64> {
         let mut it = free_z.iter();
-        self.fixed.iter().map(|f| f.unwrap_or_else(|| *it.next().unwrap_or(&0.5))).collect()
+        self.fixed
+            .iter()
+            .map(|f| f.unwrap_or_else(|| *it.next().unwrap_or(&0.5)))
+            .collect()
     }
 
     fn spec(&self, task: &sacmrl_tshr::Task) -> Result<TaskSpec, SchedulerError> {
         let z = self.full_z(&task.z);
-        let scenario = self.generator.generate(&z, mix_seed(self.seed, task.id.0), &self.env)?;
+        let scenario = self
+            .generator
+            .generate(&z, mix_seed(self.seed, task.id.0), &self.env)?;
         Ok(TaskSpec {
             task_id: task.id.0,
             z,
@@ -203,7 +234,13 @@ impl Scheduler {
     pub fn lease(&mut self, deadline_ms: u64) -> Result<TaskSpec, SchedulerError> {
         let task = self.sampler.draw_task();
         let spec = self.spec(&task)?;
-        self.leases.insert(task.id.0, Lease { task_id: task.id.0, deadline_ms });
+        self.leases.insert(
+            task.id.0,
+            Lease {
+                task_id: task.id.0,
+                deadline_ms,
+            },
+        );
         self.issued += 1;
         Ok(spec)
     }
@@ -221,13 +258,31 @@ impl Scheduler {
 
     /// Leases whose deadline passed at `now_ms`: they are re-issued (same task id, same
     /// scenario, same weight) with the new deadline, and returned for the caller to hand out.
-    pub fn reissue_expired(&mut self, now_ms: u64, new_deadline_ms: u64) -> Result<Vec<TaskSpec>, SchedulerError> {
-        let expired: Vec<u64> = self.leases.values().filter(|l| l.deadline_ms <= now_ms).map(|l| l.task_id).collect();
+    pub fn reissue_expired(
+        &mut self,
+        now_ms: u64,
+        new_deadline_ms: u64,
+    ) -> Result<Vec<TaskSpec>, SchedulerError> {
+        let expired: Vec<u64> = self
+            .leases
+            .values()
+            .filter(|l| l.deadline_ms <= now_ms)
+            .map(|l| l.task_id)
+            .collect();
         let mut specs = Vec::with_capacity(expired.len());
         for id in expired {
-            let task = self.sampler.outstanding_task(TaskId(id)).ok_or(SchedulerError::NotLeased { task_id: id })?;
+            let task = self
+                .sampler
+                .outstanding_task(TaskId(id))
+                .ok_or(SchedulerError::NotLeased { task_id: id })?;
             specs.push(self.spec(&task)?);
-            self.leases.insert(id, Lease { task_id: id, deadline_ms: new_deadline_ms });
+            self.leases.insert(
+                id,
+                Lease {
+                    task_id: id,
+                    deadline_ms: new_deadline_ms,
+                },
+            );
             self.expired += 1;
         }
         Ok(specs)
@@ -238,7 +293,12 @@ impl Scheduler {
         SchedulerStats {
             round: self.sampler.round(),
             phi: self.sampler.phi().to_vec(),
-            free_dims: dims.iter().zip(&self.fixed).filter(|(_, f)| f.is_none()).map(|(d, _)| d.name.to_string()).collect(),
+            free_dims: dims
+                .iter()
+                .zip(&self.fixed)
+                .filter(|(_, f)| f.is_none())
+                .map(|(d, _)| d.name.to_string())
+                .collect(),
             outstanding: self.leases.len(),
             issued: self.issued,
             completed: self.completed,
@@ -275,7 +335,8 @@ mod tests {
             episodes_per_task: 2,
             fixed_z: fixed.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
         };
-        let sampler: toml::Table = toml::from_str(&format!("mode = \"{mode}\"\nbatch_size = 8")).unwrap();
+        let sampler: toml::Table =
+            toml::from_str(&format!("mode = \"{mode}\"\nbatch_size = 8")).unwrap();
         Scheduler::new(config, &sampler, EnvConfig::default(), 3).unwrap()
     }
 
@@ -286,8 +347,14 @@ mod tests {
         let b = s.lease(100).unwrap();
         assert_ne!(a.task_id, b.task_id);
         s.report(b.task_id, -3.0).unwrap();
-        assert!(matches!(s.report(b.task_id, -3.0), Err(SchedulerError::NotLeased { .. })));
-        assert!(matches!(s.report(999, 1.0), Err(SchedulerError::NotLeased { .. })));
+        assert!(matches!(
+            s.report(b.task_id, -3.0),
+            Err(SchedulerError::NotLeased { .. })
+        ));
+        assert!(matches!(
+            s.report(999, 1.0),
+            Err(SchedulerError::NotLeased { .. })
+        ));
         s.report(a.task_id, 1.0).unwrap();
         assert_eq!(s.stats().completed, 2);
     }
@@ -303,8 +370,14 @@ mod tests {
             assert_eq!(t.z.len(), dims.len());
         }
         assert_eq!(s.stats().phi.len(), dims.len() - 1);
-        let config = TaskConfig { generator: "water-area-a".into(), episodes_per_task: 1, fixed_z: [("nope".to_string(), 0.1)].into() };
-        let err = Scheduler::new(config, &toml::Table::new(), EnvConfig::default(), 1).unwrap_err().to_string();
+        let config = TaskConfig {
+            generator: "water-area-a".into(),
+            episodes_per_task: 1,
+            fixed_z: [("nope".to_string(), 0.1)].into(),
+        };
+        let err = Scheduler::new(config, &toml::Table::new(), EnvConfig::default(), 1)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("fixed_z.nope"), "{err}");
     }
 

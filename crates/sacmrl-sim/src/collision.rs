@@ -8,7 +8,11 @@ use crate::vessel::VesselType;
 #[inline]
 pub fn segment_min_distance_sq(p0x: f64, p0y: f64, dx: f64, dy: f64) -> (f64, f64) {
     let dd = dx * dx + dy * dy;
-    let tau = if dd > 0.0 { (-(p0x * dx + p0y * dy) / dd).clamp(0.0, 1.0) } else { 0.0 };
+    let tau = if dd > 0.0 {
+        (-(p0x * dx + p0y * dy) / dd).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let (mx, my) = (p0x + tau * dx, p0y + tau * dy);
     (mx * mx + my * my, tau)
 }
@@ -23,12 +27,30 @@ pub fn in_domain(t: &VesselType, scale: f64, heading_rad: f64, dx: f64, dy: f64)
 
 /// [`in_domain`] with the heading given as (sin, cos).
 #[inline]
-pub fn in_domain_sc(length_m: f64, beam_m: f64, scale: f64, sin_psi: f64, cos_psi: f64, dx: f64, dy: f64) -> bool {
+pub fn in_domain_sc(
+    length_m: f64,
+    beam_m: f64,
+    scale: f64,
+    sin_psi: f64,
+    cos_psi: f64,
+    dx: f64,
+    dy: f64,
+) -> bool {
     // Body frame: ahead = (sin ψ, cos ψ), starboard = (cos ψ, −sin ψ).
     let ahead = dx * sin_psi + dy * cos_psi;
     let starboard = dx * cos_psi - dy * sin_psi;
-    let a = scale * if ahead >= 0.0 { 3.5 * length_m } else { 1.5 * length_m };
-    let b = scale * if starboard >= 0.0 { 3.0 * length_m + 0.5 * beam_m } else { length_m + 0.5 * beam_m };
+    let a = scale
+        * if ahead >= 0.0 {
+            3.5 * length_m
+        } else {
+            1.5 * length_m
+        };
+    let b = scale
+        * if starboard >= 0.0 {
+            3.0 * length_m + 0.5 * beam_m
+        } else {
+            length_m + 0.5 * beam_m
+        };
     (ahead / a).powi(2) + (starboard / b).powi(2) < 1.0
 }
 

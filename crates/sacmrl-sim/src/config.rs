@@ -162,7 +162,10 @@ fn default_lambda_collision() -> f64 {
 
 impl Default for PaperReward {
     fn default() -> Self {
-        Self { lambda_collision: default_lambda_collision(), distance_scale_m: default_distance_scale_m() }
+        Self {
+            lambda_collision: default_lambda_collision(),
+            distance_scale_m: default_distance_scale_m(),
+        }
     }
 }
 
@@ -281,7 +284,11 @@ fn default_preset() -> RewardPreset {
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        Self { preset: default_preset(), paper: PaperReward::default(), shaped: ShapedReward::default() }
+        Self {
+            preset: default_preset(),
+            paper: PaperReward::default(),
+            shaped: ShapedReward::default(),
+        }
     }
 }
 
@@ -346,8 +353,10 @@ impl Default for EnvConfig {
 impl EnvConfig {
     /// Parses a TOML text (`source_name` is used in messages) and validates it.
     pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self> {
-        let raw: EnvConfig = toml::from_str(text)
-            .map_err(|e| SimError::Parse { source_name: source_name.to_string(), message: e.to_string() })?;
+        let raw: EnvConfig = toml::from_str(text).map_err(|e| SimError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        })?;
         let config = raw.resolved();
         config.validate()?;
         Ok(config)
@@ -368,13 +377,25 @@ impl EnvConfig {
     /// Checks every range; errors name the field and the value.
     pub fn validate(&self) -> Result<()> {
         fn bad(field: &str, value: impl ToString, message: &str) -> SimError {
-            SimError::InvalidConfig { field: field.into(), value: value.to_string(), message: message.into() }
+            SimError::InvalidConfig {
+                field: field.into(),
+                value: value.to_string(),
+                message: message.into(),
+            }
         }
         fn positive(field: &str, v: f64) -> Result<()> {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(field, v, "must be a positive finite number")) }
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, v, "must be a positive finite number"))
+            }
         }
         fn non_negative(field: &str, v: f64) -> Result<()> {
-            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(bad(field, v, "must be finite and ≥ 0")) }
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, v, "must be finite and ≥ 0"))
+            }
         }
         positive("time_step_s", self.time_step_s)?;
         if self.integration_substeps == 0 {
@@ -383,7 +404,10 @@ impl EnvConfig {
         if self.max_steps == 0 {
             return Err(bad("max_steps", 0, "must be ≥ 1"));
         }
-        positive("collision.safety_distance_m", self.collision.safety_distance_m)?;
+        positive(
+            "collision.safety_distance_m",
+            self.collision.safety_distance_m,
+        )?;
         positive("collision.domain_scale", self.collision.domain_scale)?;
         if let Some(c) = self.collision.obstacle_clearance_m {
             non_negative("collision.obstacle_clearance_m", c)?;
@@ -415,8 +439,14 @@ impl EnvConfig {
             ("reward.shaped.near_miss_weight", s.near_miss_weight),
             ("reward.shaped.step_penalty", s.step_penalty),
             ("reward.shaped.goal_bonus", s.goal_bonus),
-            ("reward.shaped.vessel_collision_penalty", s.vessel_collision_penalty),
-            ("reward.shaped.obstacle_collision_penalty", s.obstacle_collision_penalty),
+            (
+                "reward.shaped.vessel_collision_penalty",
+                s.vessel_collision_penalty,
+            ),
+            (
+                "reward.shaped.obstacle_collision_penalty",
+                s.obstacle_collision_penalty,
+            ),
             ("reward.shaped.out_of_area_penalty", s.out_of_area_penalty),
         ] {
             non_negative(field, v)?;
@@ -448,7 +478,9 @@ mod tests {
     #[test]
     fn unknown_key_is_rejected_with_its_name_and_line() {
         let text = "time_step_s = 5.0\n[collision]\nsafety_distance = 100.0\n";
-        let err = EnvConfig::from_toml_str(text, "bad.toml").unwrap_err().to_string();
+        let err = EnvConfig::from_toml_str(text, "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("bad.toml"), "{err}");
         assert!(err.contains("safety_distance"), "{err}");
         assert!(err.contains("line 3"), "{err}");
@@ -456,7 +488,9 @@ mod tests {
 
     #[test]
     fn out_of_range_value_names_the_field() {
-        let err = EnvConfig::from_toml_str("time_step_s = -1.0", "x").unwrap_err().to_string();
+        let err = EnvConfig::from_toml_str("time_step_s = -1.0", "x")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("time_step_s") && err.contains("-1"), "{err}");
     }
 

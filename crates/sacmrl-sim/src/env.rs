@@ -21,7 +21,7 @@ use crate::obs::{OBSTACLE_FEATURES, OWN_FEATURES, TopK, VESSEL_FEATURES, obs_dim
 use crate::reward::{RewardInputs, StepEvent, step_reward};
 use crate::risk::cpa_relative;
 use crate::scenario::{Controller, Scenario, WaterArea};
-use crate::units::{bearing_rad, deg_to_rad, rad_to_deg, wrap_pi};
+use crate::units::{bearing_rad, deg_to_rad, fast_atan2, rad_to_deg, wrap_pi};
 use crate::vessel::{Dynamics, VesselState, integrate};
 
 /// The paper's action set (§3.2.2): rudder commands in degrees, negative = port.
@@ -42,7 +42,10 @@ pub enum Outcome {
 
 impl Outcome {
     pub fn is_collision(self) -> bool {
-        matches!(self, Self::VesselCollision | Self::ObstacleCollision | Self::OutOfArea)
+        matches!(
+            self,
+            Self::VesselCollision | Self::ObstacleCollision | Self::OutOfArea
+        )
     }
 }
 
@@ -83,7 +86,10 @@ pub struct EpisodeSummary {
 impl EpisodeSummary {
     /// Every policy vessel reached its goal.
     pub fn success(&self) -> bool {
-        self.vessels.iter().filter(|v| v.is_agent).all(|v| v.outcome == Outcome::Goal)
+        self.vessels
+            .iter()
+            .filter(|v| v.is_agent)
+            .all(|v| v.outcome == Outcome::Goal)
     }
 }
 
@@ -207,7 +213,12 @@ fn pd_gains(d: &Dynamics) -> (f64, f64) {
 impl BatchEnv {
     /// An environment of `n_envs` episodes with room for `max_vessels` vessels each; every
     /// episode starts from `initial` (use [`BatchEnv::reset_env`] to give them different ones).
-    pub fn new(config: EnvConfig, n_envs: usize, max_vessels: usize, initial: Arc<Scenario>) -> Result<Self> {
+    pub fn new(
+        config: EnvConfig,
+        n_envs: usize,
+        max_vessels: usize,
+        initial: Arc<Scenario>,
+    ) -> Result<Self> {
         config.validate()?;
         if n_envs == 0 || max_vessels == 0 {
             return Err(SimError::InvalidConfig {
@@ -226,7 +237,12 @@ impl BatchEnv {
             rudder_rate_rad_per_s: 0.0,
             max_yaw_rate_rad_per_s: 0.0,
         };
-        let empty_area = WaterArea { x_min_m: 0.0, x_max_m: 1.0, y_min_m: 0.0, y_max_m: 1.0 };
+        let empty_area = WaterArea {
+            x_min_m: 0.0,
+            x_max_m: 1.0,
+            y_min_m: 0.0,
+            y_max_m: 1.0,
+        };
         let mut env = Self {
             config,
             n_envs,
@@ -291,7 +307,9 @@ impl BatchEnv {
     }
     /// The scenario episode `e` is running.
     pub fn scenario(&self, e: usize) -> &Arc<Scenario> {
-        self.scenario[e].as_ref().expect("every episode has a scenario after new()")
+        self.scenario[e]
+            .as_ref()
+            .expect("every episode has a scenario after new()")
     }
     pub fn step_count(&self, e: usize) -> u32 {
         self.step_count[e]
@@ -318,10 +336,18 @@ impl BatchEnv {
             self.status[i] = VesselStatus::Done(Outcome::Timeout);
         }
         for (v, spec) in scenario.vessels.iter().enumerate() {
-            let t = self.config.vessel_type(&spec.vessel_type).ok_or_else(|| SimError::UnknownVesselType {
-                vessel: spec.name.clone(),
-                vessel_type: spec.vessel_type.clone(),
-                known: self.config.vessel_types.keys().cloned().collect::<Vec<_>>().join(", "),
+            let t = self.config.vessel_type(&spec.vessel_type).ok_or_else(|| {
+                SimError::UnknownVesselType {
+                    vessel: spec.name.clone(),
+                    vessel_type: spec.vessel_type.clone(),
+                    known: self
+                        .config
+                        .vessel_types
+                        .keys()
+                        .cloned()
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                }
             })?;
             let i = base + v;
             let s = VesselState::new(spec.x_m, spec.y_m, wrap_pi(deg_to_rad(spec.heading_deg)));
@@ -340,7 +366,11 @@ impl BatchEnv {
             self.dynamics[i] = Dynamics::from_type(t);
             self.length_m[i] = t.length_m;
             self.beam_m[i] = t.beam_m;
-            self.obstacle_clearance_m[i] = self.config.collision.obstacle_clearance_m.unwrap_or(0.5 * t.length_m);
+            self.obstacle_clearance_m[i] = self
+                .config
+                .collision
+                .obstacle_clearance_m
+                .unwrap_or(0.5 * t.length_m);
             self.pd_gains[i] = pd_gains(&self.dynamics[i]);
             self.controller[i] = spec.controller;
             self.is_agent[i] = spec.controller == Controller::Policy;
@@ -355,7 +385,11 @@ impl BatchEnv {
         }
         self.n_vessels[e] = scenario.vessels.len();
         self.area[e] = scenario.area;
-        self.obstacles[e] = scenario.obstacles.iter().map(|o| [o.x_m, o.y_m, o.radius_m]).collect();
+        self.obstacles[e] = scenario
+            .obstacles
+            .iter()
+            .map(|o| [o.x_m, o.y_m, o.radius_m])
+            .collect();
         self.step_count[e] = 0;
         self.max_steps[e] = match scenario.max_duration_s {
             Some(d) => ((d / self.config.time_step_s).ceil() as u32).max(1),
@@ -460,17 +494,36 @@ impl BatchEnv {
     /// not acting policy vessels are ignored. Episodes that end are reset from `source` (their
     /// observations in `out` are then the new episode's first); without a source they stay over
     /// and later steps leave them unchanged.
-    pub fn step(&mut self, actions: &[u8], out: &mut StepOutput, mut source: Option<&mut dyn ScenarioSource>) -> Result<()> {
+    pub fn step(
+        &mut self,
+        actions: &[u8],
+        out: &mut StepOutput,
+        mut source: Option<&mut dyn ScenarioSource>,
+    ) -> Result<()> {
         let n = self.n_envs * self.max_vessels;
         if actions.len() != n {
-            return Err(SimError::Shape { what: "actions", expected: n, actual: actions.len() });
+            return Err(SimError::Shape {
+                what: "actions",
+                expected: n,
+                actual: actions.len(),
+            });
         }
         if let Some(bad) = actions.iter().enumerate().find(|&(i, &a)| {
-            (a as usize) >= N_ACTIONS && self.present[i] && self.status[i] == VesselStatus::Active && self.controller[i] == Controller::Policy
+            (a as usize) >= N_ACTIONS
+                && self.present[i]
+                && self.status[i] == VesselStatus::Active
+                && self.controller[i] == Controller::Policy
         }) {
-            return Err(SimError::Shape { what: "action index (must be < 5)", expected: N_ACTIONS, actual: *bad.1 as usize });
+            return Err(SimError::Shape {
+                what: "action index (must be < 5)",
+                expected: N_ACTIONS,
+                actual: *bad.1 as usize,
+            });
         }
-        if out.reward.len() != n || out.obs.len() != n * self.obs_dim || out.episode_done.len() != self.n_envs {
+        if out.reward.len() != n
+            || out.obs.len() != n * self.obs_dim
+            || out.episode_done.len() != self.n_envs
+        {
             *out = self.new_output();
         }
         out.finished.clear();
@@ -526,7 +579,10 @@ impl BatchEnv {
                     Controller::Policy => deg_to_rad(RUDDER_ACTIONS_DEG[actions[v] as usize]),
                     Controller::KeepCourse => 0.0,
                     Controller::GoalSeeking => {
-                        let desired = bearing_rad(self.goal_x_m[i] - self.x_m[i], self.goal_y_m[i] - self.y_m[i]);
+                        let desired = bearing_rad(
+                            self.goal_x_m[i] - self.x_m[i],
+                            self.goal_y_m[i] - self.y_m[i],
+                        );
                         let err = wrap_pi(desired - self.heading_rad[i]);
                         let (kp, kd) = self.pd_gains[i];
                         kp * err - kd * self.yaw_rate[i]
@@ -542,7 +598,14 @@ impl BatchEnv {
                 yaw_rate_rad_per_s: self.yaw_rate[i],
                 rudder_rad: self.rudder[i],
             };
-            integrate(&self.dynamics[i], &mut s, command, self.speed_mps[i], dt, substeps);
+            integrate(
+                &self.dynamics[i],
+                &mut s,
+                command,
+                self.speed_mps[i],
+                dt,
+                substeps,
+            );
             self.x_m[i] = s.x_m;
             self.y_m[i] = s.y_m;
             self.heading_rad[i] = s.heading_rad;
@@ -583,16 +646,35 @@ impl BatchEnv {
                     VesselCollisionModel::Domain => {
                         let (mx, my) = (p0x + tau * (p1x - p0x), p0y + tau * (p1y - p0y));
                         let s = collision.domain_scale;
-                        in_domain_sc(self.length_m[i], self.beam_m[i], s, self.sin_psi[i], self.cos_psi[i], mx, my)
-                            || in_domain_sc(self.length_m[j], self.beam_m[j], s, self.sin_psi[j], self.cos_psi[j], -mx, -my)
+                        in_domain_sc(
+                            self.length_m[i],
+                            self.beam_m[i],
+                            s,
+                            self.sin_psi[i],
+                            self.cos_psi[i],
+                            mx,
+                            my,
+                        ) || in_domain_sc(
+                            self.length_m[j],
+                            self.beam_m[j],
+                            s,
+                            self.sin_psi[j],
+                            self.cos_psi[j],
+                            -mx,
+                            -my,
+                        )
                     }
                 };
                 if hit {
-                    if self.status[i] == VesselStatus::Active && self.event[i] != StepEvent::VesselCollision {
+                    if self.status[i] == VesselStatus::Active
+                        && self.event[i] != StepEvent::VesselCollision
+                    {
                         self.event[i] = StepEvent::VesselCollision;
                         self.collided_with[i] = Some(b as u32);
                     }
-                    if self.status[j] == VesselStatus::Active && self.event[j] != StepEvent::VesselCollision {
+                    if self.status[j] == VesselStatus::Active
+                        && self.event[j] != StepEvent::VesselCollision
+                    {
                         self.event[j] = StepEvent::VesselCollision;
                         self.collided_with[j] = Some(a as u32);
                     }
@@ -610,9 +692,16 @@ impl BatchEnv {
             let (dx, dy) = (self.x_m[i] - self.x0[i], self.y_m[i] - self.y0[i]);
             if self.event[i] == StepEvent::None {
                 let clearance = self.obstacle_clearance_m[i];
+                let step_len = self.speed_mps[i] * dt;
                 for (k, o) in self.obstacles[e].iter().enumerate() {
-                    let (min_d2, _) = segment_min_distance_sq(self.x0[i] - o[0], self.y0[i] - o[1], dx, dy);
                     let r = o[2] + clearance;
+                    // Cheap rejection: farther than radius + step length at the start.
+                    let (sx, sy) = (self.x0[i] - o[0], self.y0[i] - o[1]);
+                    let reach = r + step_len;
+                    if sx * sx + sy * sy >= reach * reach {
+                        continue;
+                    }
+                    let (min_d2, _) = segment_min_distance_sq(sx, sy, dx, dy);
                     if min_d2 < r * r {
                         self.event[i] = StepEvent::ObstacleCollision;
                         self.collided_with[i] = Some(k as u32);
@@ -623,24 +712,37 @@ impl BatchEnv {
             if self.event[i] == StepEvent::None && !area.contains(self.x_m[i], self.y_m[i]) {
                 self.event[i] = StepEvent::OutOfArea;
             }
-            let (gdx, gdy) = (self.goal_x_m[i] - self.x_m[i], self.goal_y_m[i] - self.y_m[i]);
+            let (gdx, gdy) = (
+                self.goal_x_m[i] - self.x_m[i],
+                self.goal_y_m[i] - self.y_m[i],
+            );
             let goal_d = norm(gdx, gdy);
-            if self.event[i] == StepEvent::None {
-                let (min_d2, _) = segment_min_distance_sq(self.x0[i] - self.goal_x_m[i], self.y0[i] - self.goal_y_m[i], dx, dy);
+            // The goal can only be reached when it was within radius + step length.
+            if self.event[i] == StepEvent::None
+                && self.goal_distance_m[i] < self.goal_radius_m[i] + self.speed_mps[i] * dt
+            {
+                let (min_d2, _) = segment_min_distance_sq(
+                    self.x0[i] - self.goal_x_m[i],
+                    self.y0[i] - self.goal_y_m[i],
+                    dx,
+                    dy,
+                );
                 if min_d2 < self.goal_radius_m[i] * self.goal_radius_m[i] {
                     self.event[i] = StepEvent::GoalReached;
                 }
             }
             // Δψ = bearing to goal − heading, from the goal vector in the own frame (one atan2, no
             // wrapping needed): atan2(starboard, ahead).
-            // Only computed when the reward uses it (atan2 is a tenth of a step's cost).
+            // Only computed when the reward uses it.
             let needs_heading = match self.config.reward.preset {
-                RewardPreset::Paper => self.event[i] != StepEvent::None && self.event[i] != StepEvent::GoalReached,
+                RewardPreset::Paper => {
+                    self.event[i] != StepEvent::None && self.event[i] != StepEvent::GoalReached
+                }
                 RewardPreset::Shaped => self.config.reward.shaped.heading_weight != 0.0,
             };
             let heading_error = if needs_heading {
                 let (sp, cp) = (self.sin_psi[i], self.cos_psi[i]);
-                (gdx * cp - gdy * sp).atan2(gdx * sp + gdy * cp)
+                fast_atan2(gdx * cp - gdy * sp, gdx * sp + gdy * cp)
             } else {
                 0.0
             };
@@ -705,8 +807,12 @@ impl BatchEnv {
                     VesselStatus::Active => Outcome::Timeout,
                 };
                 let collided_with = match (outcome, self.collided_with[i]) {
-                    (Outcome::VesselCollision, Some(j)) => Some(scenario.vessels[j as usize].name.clone()),
-                    (Outcome::ObstacleCollision, Some(k)) => Some(scenario.obstacles[k as usize].label(k as usize)),
+                    (Outcome::VesselCollision, Some(j)) => {
+                        Some(scenario.vessels[j as usize].name.clone())
+                    }
+                    (Outcome::ObstacleCollision, Some(k)) => {
+                        Some(scenario.obstacles[k as usize].label(k as usize))
+                    }
                     _ => None,
                 };
                 VesselOutcome {
@@ -742,8 +848,11 @@ impl BatchEnv {
         let clip = oc.clip;
         let range2 = oc.sensor_range_m * oc.sensor_range_m;
         let area = self.area[e];
-        let (cx, cy) = (0.5 * (area.x_min_m + area.x_max_m), 0.5 * (area.y_min_m + area.y_max_m));
-        let (hw, hh) = (0.5 * area.width_m(), 0.5 * area.height_m());
+        let (cx, cy) = (
+            0.5 * (area.x_min_m + area.x_max_m),
+            0.5 * (area.y_min_m + area.y_max_m),
+        );
+        let (inv_hw, inv_hh) = (2.0 / area.width_m(), 2.0 / area.height_m());
         let nv = self.n_vessels[e];
         for v in 0..self.max_vessels {
             let i = base + v;
@@ -766,8 +875,8 @@ impl BatchEnv {
             o[0] = sp as f32;
             o[1] = cp as f32;
             o[2] = c(self.rudder[i] / self.dynamics[i].max_rudder_rad);
-            o[3] = c((x - cx) / hw);
-            o[4] = c((y - cy) / hh);
+            o[3] = c((x - cx) * inv_hw);
+            o[4] = c((y - cy) * inv_hh);
             o[5] = c((gdx * sp + gdy * cp) * d_scale);
             o[6] = c((gdx * cp - gdy * sp) * d_scale);
             o[7] = c(norm(gdx, gdy) * d_scale);
@@ -790,12 +899,15 @@ impl BatchEnv {
                 }
             }
             let mut off = OWN_FEATURES + crate::obs::BOUNDARY_FEATURES;
-            for &u in near.items() {
+            for (&d2, &u) in near.keys().iter().zip(near.items()) {
                 let j = base + u as usize;
                 let (px, py) = (self.x_m[j] - x, self.y_m[j] - y);
                 let moving = self.moves(j);
                 let (ux, uy) = if moving {
-                    (self.speed_mps[j] * self.sin_psi[j], self.speed_mps[j] * self.cos_psi[j])
+                    (
+                        self.speed_mps[j] * self.sin_psi[j],
+                        self.speed_mps[j] * self.cos_psi[j],
+                    )
                 } else {
                     (0.0, 0.0)
                 };
@@ -807,12 +919,13 @@ impl BatchEnv {
                 f[2] = c((px * cp - py * sp) * d_scale);
                 f[3] = c((rvx * sp + rvy * cp) * s_scale);
                 f[4] = c((rvx * cp - rvy * sp) * s_scale);
-                f[5] = c(norm(px, py) * d_scale);
+                f[5] = c(d2.sqrt() * d_scale);
                 f[6] = c(cpa.dcpa_m * d_scale);
                 f[7] = (cpa.tcpa_s * t_scale).clamp(-1.0, 1.0) as f32;
                 off += VESSEL_FEATURES;
             }
-            off = OWN_FEATURES + crate::obs::BOUNDARY_FEATURES + VESSEL_FEATURES * oc.nearest_vessels;
+            off =
+                OWN_FEATURES + crate::obs::BOUNDARY_FEATURES + VESSEL_FEATURES * oc.nearest_vessels;
             let mut near_obs = TopK::new(oc.nearest_obstacles);
             for (k, ob) in self.obstacles[e].iter().enumerate() {
                 let d = norm(ob[0] - x, ob[1] - y) - ob[2];
@@ -820,7 +933,7 @@ impl BatchEnv {
                     near_obs.push(d, k as u32);
                 }
             }
-            for &k in near_obs.items() {
+            for (&edge_d, &k) in near_obs.keys().iter().zip(near_obs.items()) {
                 let ob = self.obstacles[e][k as usize];
                 let (px, py) = (ob[0] - x, ob[1] - y);
                 let f = &mut o[off..off + OBSTACLE_FEATURES];
@@ -828,7 +941,7 @@ impl BatchEnv {
                 f[1] = c((px * sp + py * cp) * d_scale);
                 f[2] = c((px * cp - py * sp) * d_scale);
                 f[3] = c(ob[2] * d_scale);
-                f[4] = c((norm(px, py) - ob[2]) * d_scale);
+                f[4] = c(edge_d * d_scale);
                 off += OBSTACLE_FEATURES;
             }
         }
@@ -840,7 +953,15 @@ mod tests {
     use super::*;
     use crate::scenario::{Obstacle, VesselSpec};
 
-    fn vessel(name: &str, controller: Controller, x: f64, y: f64, heading: f64, gx: f64, gy: f64) -> VesselSpec {
+    fn vessel(
+        name: &str,
+        controller: Controller,
+        x: f64,
+        y: f64,
+        heading: f64,
+        gx: f64,
+        gy: f64,
+    ) -> VesselSpec {
         VesselSpec {
             name: name.into(),
             vessel_type: "coastal".into(),
@@ -857,11 +978,23 @@ mod tests {
     }
 
     fn area() -> WaterArea {
-        WaterArea { x_min_m: -5000.0, x_max_m: 5000.0, y_min_m: -5000.0, y_max_m: 5000.0 }
+        WaterArea {
+            x_min_m: -5000.0,
+            x_max_m: 5000.0,
+            y_min_m: -5000.0,
+            y_max_m: 5000.0,
+        }
     }
 
     fn scenario(vessels: Vec<VesselSpec>, obstacles: Vec<Obstacle>) -> Arc<Scenario> {
-        let s = Scenario { name: "t".into(), description: String::new(), max_duration_s: None, area: area(), obstacles, vessels };
+        let s = Scenario {
+            name: "t".into(),
+            description: String::new(),
+            max_duration_s: None,
+            area: area(),
+            obstacles,
+            vessels,
+        };
         s.validate(&EnvConfig::default()).unwrap();
         Arc::new(s)
     }
@@ -886,7 +1019,15 @@ mod tests {
         let s = scenario(
             vec![
                 vessel("A", Controller::KeepCourse, 0.0, -3000.0, 0.0, 0.0, 4000.0),
-                vessel("B", Controller::KeepCourse, 3000.0, 0.0, 270.0, -4000.0, 0.0),
+                vessel(
+                    "B",
+                    Controller::KeepCourse,
+                    3000.0,
+                    0.0,
+                    270.0,
+                    -4000.0,
+                    0.0,
+                ),
             ],
             vec![],
         );
@@ -898,7 +1039,11 @@ mod tests {
         assert_eq!(sum.vessels[1].collided_with.as_deref(), Some("A"));
         // At the end of step 97 (t = 485 s) the separation is √2·(3000 − 2910) = 127.28 m, the
         // minimum so far.
-        assert!((sum.vessels[0].min_separation_m - 2f64.sqrt() * 90.0).abs() < 1e-6, "{}", sum.vessels[0].min_separation_m);
+        assert!(
+            (sum.vessels[0].min_separation_m - 2f64.sqrt() * 90.0).abs() < 1e-6,
+            "{}",
+            sum.vessels[0].min_separation_m
+        );
     }
 
     /// Fast vessels cannot tunnel: two vessels 100 m apart head straight at each other at 20 m/s
@@ -910,7 +1055,10 @@ mod tests {
         v1.speed_mps = Some(20.0);
         v2.speed_mps = Some(20.0);
         let s = scenario(vec![v1, v2], vec![]);
-        let cfg = EnvConfig { time_step_s: 20.0, ..EnvConfig::default() };
+        let cfg = EnvConfig {
+            time_step_s: 20.0,
+            ..EnvConfig::default()
+        };
         let mut env = BatchEnv::new(cfg, 1, 2, s).unwrap();
         let sum = run_to_end(&mut env, 0);
         assert_eq!(sum.steps, 1);
@@ -924,8 +1072,21 @@ mod tests {
     #[test]
     fn obstacle_collision_at_the_hand_computed_step() {
         let s = scenario(
-            vec![vessel("A", Controller::KeepCourse, 0.0, 0.0, 0.0, 0.0, 4000.0)],
-            vec![Obstacle { name: Some("rock".into()), x_m: 0.0, y_m: 1000.0, radius_m: 200.0 }],
+            vec![vessel(
+                "A",
+                Controller::KeepCourse,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                4000.0,
+            )],
+            vec![Obstacle {
+                name: Some("rock".into()),
+                x_m: 0.0,
+                y_m: 1000.0,
+                radius_m: 200.0,
+            }],
         );
         let mut env = BatchEnv::new(EnvConfig::default(), 1, 1, s).unwrap();
         let sum = run_to_end(&mut env, 0);
@@ -936,11 +1097,33 @@ mod tests {
 
     #[test]
     fn goal_seeking_reaches_a_goal_behind_it_and_keep_course_leaves_the_area() {
-        let s = scenario(vec![vessel("A", Controller::GoalSeeking, 0.0, 0.0, 180.0, 2000.0, 3000.0)], vec![]);
+        let s = scenario(
+            vec![vessel(
+                "A",
+                Controller::GoalSeeking,
+                0.0,
+                0.0,
+                180.0,
+                2000.0,
+                3000.0,
+            )],
+            vec![],
+        );
         let mut env = BatchEnv::new(EnvConfig::default(), 1, 1, s).unwrap();
         let sum = run_to_end(&mut env, 0);
         assert_eq!(sum.vessels[0].outcome, Outcome::Goal, "{sum:?}");
-        let s = scenario(vec![vessel("A", Controller::KeepCourse, 0.0, 0.0, 90.0, 0.0, 3000.0)], vec![]);
+        let s = scenario(
+            vec![vessel(
+                "A",
+                Controller::KeepCourse,
+                0.0,
+                0.0,
+                90.0,
+                0.0,
+                3000.0,
+            )],
+            vec![],
+        );
         let mut env = BatchEnv::new(EnvConfig::default(), 1, 1, s).unwrap();
         let sum = run_to_end(&mut env, 0);
         assert_eq!(sum.vessels[0].outcome, Outcome::OutOfArea);
@@ -950,13 +1133,20 @@ mod tests {
 
     #[test]
     fn policy_actions_turn_to_starboard_and_port() {
-        let s = scenario(vec![vessel("A", Controller::Policy, 0.0, 0.0, 0.0, 0.0, 4000.0)], vec![]);
+        let s = scenario(
+            vec![vessel("A", Controller::Policy, 0.0, 0.0, 0.0, 0.0, 4000.0)],
+            vec![],
+        );
         let mut env = BatchEnv::new(EnvConfig::default(), 1, 1, s.clone()).unwrap();
         let mut out = env.new_output();
         for _ in 0..10 {
             env.step(&[4], &mut out, None).unwrap(); // +35°: starboard
         }
-        assert!(env.vessel(0, 0).x_m > 0.0 && env.vessel(0, 0).heading_deg > 0.0 && env.vessel(0, 0).heading_deg < 180.0);
+        assert!(
+            env.vessel(0, 0).x_m > 0.0
+                && env.vessel(0, 0).heading_deg > 0.0
+                && env.vessel(0, 0).heading_deg < 180.0
+        );
         let mut env = BatchEnv::new(EnvConfig::default(), 1, 1, s).unwrap();
         for _ in 0..10 {
             env.step(&[0], &mut out, None).unwrap(); // −35°: port
@@ -972,27 +1162,58 @@ mod tests {
         let s = scenario(
             vec![
                 vessel("A", Controller::Policy, 0.0, 0.0, 90.0, 2000.0, 0.0),
-                vessel("B", Controller::KeepCourse, 0.0, 1000.0, 180.0, 0.0, -4000.0),
+                vessel(
+                    "B",
+                    Controller::KeepCourse,
+                    0.0,
+                    1000.0,
+                    180.0,
+                    0.0,
+                    -4000.0,
+                ),
             ],
-            vec![Obstacle { name: None, x_m: 0.0, y_m: -600.0, radius_m: 100.0 }],
+            vec![Obstacle {
+                name: None,
+                x_m: 0.0,
+                y_m: -600.0,
+                radius_m: 100.0,
+            }],
         );
         let env = BatchEnv::new(EnvConfig::default(), 1, 2, s).unwrap();
         let out = env.new_output();
         let o = &out.obs[..env.obs_dim()];
         let close = |a: f32, b: f64| (f64::from(a) - b).abs() < 1e-6;
         assert!(close(o[0], 1.0) && close(o[1], 0.0), "sin/cos heading");
-        assert!(close(o[5], 2.0) && close(o[6], 0.0) && close(o[7], 2.0), "goal ahead 2 km");
+        assert!(
+            close(o[5], 2.0) && close(o[6], 0.0) && close(o[7], 2.0),
+            "goal ahead 2 km"
+        );
         let v = &o[13..21];
         assert!(close(v[0], 1.0));
-        assert!(close(v[1], 0.0) && close(v[2], -1.0), "other is 1 km to port");
+        assert!(
+            close(v[1], 0.0) && close(v[2], -1.0),
+            "other is 1 km to port"
+        );
         // relative velocity (0,−6) − (6,0) = (−6,−6) → ahead −0.6, starboard +0.6
         assert!(close(v[3], -0.6) && close(v[4], 0.6), "{:?}", v);
         assert!(close(v[5], 1.0));
         // cpa: p=(0,1000), v=(−6,−6): tcpa = 6000/72 = 83.33 s; dcpa = |(−500, 500)| = 707.1 m
-        assert!(close(v[6], 0.70710678) && close(v[7], 83.333333 / 600.0), "{:?}", v);
+        assert!(
+            close(v[6], std::f64::consts::FRAC_1_SQRT_2) && close(v[7], 83.333333 / 600.0),
+            "{:?}",
+            v
+        );
         let ob = &o[13 + 24..13 + 24 + 5];
         // obstacle 600 m south = starboard side when heading east
-        assert!(close(ob[0], 1.0) && close(ob[1], 0.0) && close(ob[2], 0.6) && close(ob[3], 0.1) && close(ob[4], 0.5), "{:?}", ob);
+        assert!(
+            close(ob[0], 1.0)
+                && close(ob[1], 0.0)
+                && close(ob[2], 0.6)
+                && close(ob[3], 0.1)
+                && close(ob[4], 0.5),
+            "{:?}",
+            ob
+        );
         // empty vessel slots stay zero
         assert!(o[21..37].iter().all(|&f| f == 0.0));
         // scripted slot gets no observation
@@ -1001,7 +1222,18 @@ mod tests {
 
     #[test]
     fn auto_reset_restarts_finished_episodes() {
-        let s = scenario(vec![vessel("A", Controller::KeepCourse, 0.0, 0.0, 90.0, 0.0, 3000.0)], vec![]);
+        let s = scenario(
+            vec![vessel(
+                "A",
+                Controller::KeepCourse,
+                0.0,
+                0.0,
+                90.0,
+                0.0,
+                3000.0,
+            )],
+            vec![],
+        );
         let mut env = BatchEnv::new(EnvConfig::default(), 2, 1, s.clone()).unwrap();
         let mut src = FixedScenario(s);
         let mut out = env.new_output();
@@ -1010,7 +1242,10 @@ mod tests {
             env.step(&[0, 0], &mut out, Some(&mut src)).unwrap();
             finished += out.finished.len();
         }
-        assert_eq!(finished, 4, "two episodes of 167 steps each in each of 2 envs");
+        assert_eq!(
+            finished, 4,
+            "two episodes of 167 steps each in each of 2 envs"
+        );
         assert!(!env.episode_over(0));
     }
 }

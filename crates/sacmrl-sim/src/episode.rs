@@ -65,7 +65,11 @@ pub fn run_episode(
         None => scenario.clone(),
     };
     let mut env = BatchEnv::new(config.clone(), 1, scenario.vessels.len(), driven)?;
-    let agents: Vec<bool> = scenario.vessels.iter().map(|v| v.controller == Controller::Policy).collect();
+    let agents: Vec<bool> = scenario
+        .vessels
+        .iter()
+        .map(|v| v.controller == Controller::Policy)
+        .collect();
     env.set_agent_flags(0, &agents);
     let mut out = env.new_output();
     let mut actions = vec![2u8; scenario.vessels.len()];
@@ -76,7 +80,12 @@ pub fn run_episode(
         env.step(&actions, &mut out, None)?;
         frames.push(frame(&env));
         if let Some(summary) = out.finished.pop() {
-            return Ok(EpisodeRecord { scenario, controller_override, frames, summary });
+            return Ok(EpisodeRecord {
+                scenario,
+                controller_override,
+                frames,
+                summary,
+            });
         }
     }
 }

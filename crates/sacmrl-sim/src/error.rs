@@ -6,7 +6,10 @@ pub enum SimError {
     /// A scenario or configuration text is not valid TOML or does not match the schema
     /// (unknown key, wrong type). The message of `toml` already names line and column.
     #[error("{source_name}: {message}")]
-    Parse { source_name: String, message: String },
+    Parse {
+        source_name: String,
+        message: String,
+    },
 
     /// A scenario parsed but describes an impossible situation.
     #[error("{source_name}{}: {field}: {message}", line.map(|l| format!(" line {l}")).unwrap_or_default())]

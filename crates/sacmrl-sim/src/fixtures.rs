@@ -30,11 +30,31 @@ pub fn ring_crossing(n: usize, radius_m: f64) -> Scenario {
         name: format!("ring-{n}"),
         description: "benchmark: vessels on a ring crossing at the centre".into(),
         max_duration_s: None,
-        area: WaterArea { x_min_m: -r, x_max_m: r, y_min_m: -r, y_max_m: r },
+        area: WaterArea {
+            x_min_m: -r,
+            x_max_m: r,
+            y_min_m: -r,
+            y_max_m: r,
+        },
         obstacles: vec![
-            Obstacle { name: None, x_m: 0.45 * radius_m, y_m: 0.1 * radius_m, radius_m: 0.06 * radius_m },
-            Obstacle { name: None, x_m: -0.35 * radius_m, y_m: 0.4 * radius_m, radius_m: 0.05 * radius_m },
-            Obstacle { name: None, x_m: -0.1 * radius_m, y_m: -0.5 * radius_m, radius_m: 0.07 * radius_m },
+            Obstacle {
+                name: None,
+                x_m: 0.45 * radius_m,
+                y_m: 0.1 * radius_m,
+                radius_m: 0.06 * radius_m,
+            },
+            Obstacle {
+                name: None,
+                x_m: -0.35 * radius_m,
+                y_m: 0.4 * radius_m,
+                radius_m: 0.05 * radius_m,
+            },
+            Obstacle {
+                name: None,
+                x_m: -0.1 * radius_m,
+                y_m: -0.5 * radius_m,
+                radius_m: 0.07 * radius_m,
+            },
         ],
         vessels,
     }
@@ -48,7 +68,9 @@ mod tests {
     #[test]
     fn ring_is_valid_for_common_sizes() {
         for n in [1, 2, 3, 4, 8, 16] {
-            ring_crossing(n, 3000.0).validate(&EnvConfig::default()).unwrap();
+            ring_crossing(n, 3000.0)
+                .validate(&EnvConfig::default())
+                .unwrap();
         }
     }
 }

@@ -32,6 +32,9 @@ pub mod units;
 pub mod vessel;
 
 pub use config::EnvConfig;
-pub use env::{BatchEnv, EpisodeSummary, FixedScenario, N_ACTIONS, Outcome, RUDDER_ACTIONS_DEG, ScenarioSource, StepOutput, VesselOutcome};
+pub use env::{
+    BatchEnv, EpisodeSummary, FixedScenario, N_ACTIONS, Outcome, RUDDER_ACTIONS_DEG,
+    ScenarioSource, StepOutput, VesselOutcome,
+};
 pub use error::SimError;
 pub use scenario::{Controller, Scenario};

@@ -30,20 +30,43 @@ pub const OBSTACLE_FEATURES: usize = 5;
 
 /// Length of one vessel's observation vector for a config.
 pub fn obs_dim(c: &ObservationConfig) -> usize {
-    OWN_FEATURES + BOUNDARY_FEATURES + VESSEL_FEATURES * c.nearest_vessels + OBSTACLE_FEATURES * c.nearest_obstacles
+    OWN_FEATURES
+        + BOUNDARY_FEATURES
+        + VESSEL_FEATURES * c.nearest_vessels
+        + OBSTACLE_FEATURES * c.nearest_obstacles
 }
 
 /// Human-readable names of every feature, index by index (for docs, debugging and exports).
 pub fn feature_names(c: &ObservationConfig) -> Vec<String> {
     let mut names: Vec<String> = [
-        "sin_heading", "cos_heading", "rudder", "x_in_area", "y_in_area", "goal_ahead", "goal_starboard",
-        "goal_distance", "yaw_rate", "edge_east", "edge_west", "edge_north", "edge_south",
+        "sin_heading",
+        "cos_heading",
+        "rudder",
+        "x_in_area",
+        "y_in_area",
+        "goal_ahead",
+        "goal_starboard",
+        "goal_distance",
+        "yaw_rate",
+        "edge_east",
+        "edge_west",
+        "edge_north",
+        "edge_south",
     ]
     .iter()
     .map(|s| s.to_string())
     .collect();
     for k in 0..c.nearest_vessels {
-        for f in ["mask", "ahead", "starboard", "rel_vel_ahead", "rel_vel_starboard", "distance", "dcpa", "tcpa"] {
+        for f in [
+            "mask",
+            "ahead",
+            "starboard",
+            "rel_vel_ahead",
+            "rel_vel_starboard",
+            "distance",
+            "dcpa",
+            "tcpa",
+        ] {
             names.push(format!("vessel{k}_{f}"));
         }
     }
@@ -68,7 +91,12 @@ pub(crate) struct TopK {
 impl TopK {
     #[inline]
     pub(crate) fn new(k: usize) -> Self {
-        Self { keys: [0.0; 16], items: [0; 16], len: 0, k }
+        Self {
+            keys: [0.0; 16],
+            items: [0; 16],
+            len: 0,
+            k,
+        }
     }
 
     #[inline]
@@ -76,7 +104,11 @@ impl TopK {
         if self.k == 0 || (self.len == self.k && key >= self.keys[self.len - 1]) {
             return;
         }
-        let mut pos = if self.len < self.k { self.len } else { self.k - 1 };
+        let mut pos = if self.len < self.k {
+            self.len
+        } else {
+            self.k - 1
+        };
         while pos > 0 && self.keys[pos - 1] > key {
             self.keys[pos] = self.keys[pos - 1];
             self.items[pos] = self.items[pos - 1];
@@ -87,6 +119,11 @@ impl TopK {
         if self.len < self.k {
             self.len += 1;
         }
+    }
+
+    #[inline]
+    pub(crate) fn keys(&self) -> &[f64] {
+        &self.keys[..self.len]
     }
 
     #[inline]

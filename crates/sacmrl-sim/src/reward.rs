@@ -54,18 +54,22 @@ pub fn step_reward(cfg: &RewardConfig, i: &RewardInputs) -> f64 {
             let r_angle = -i.heading_error_rad.abs();
             match i.event {
                 StepEvent::VesselCollision => r_dist + r_angle - p.lambda_collision,
-                StepEvent::ObstacleCollision | StepEvent::OutOfArea => r_dist + r_angle - p.lambda_collision,
+                StepEvent::ObstacleCollision | StepEvent::OutOfArea => {
+                    r_dist + r_angle - p.lambda_collision
+                }
                 StepEvent::None | StepEvent::GoalReached => r_dist,
             }
         }
         RewardPreset::Shaped => {
             let s = &cfg.shaped;
-            let mut r = s.progress_weight * (i.goal_distance_before_m - i.goal_distance_m) / s.distance_scale_m
-                - s.distance_weight * i.goal_distance_m / s.distance_scale_m
-                - s.heading_weight * i.heading_error_rad.abs() / std::f64::consts::PI
-                - s.rudder_weight * i.rudder_fraction
-                - s.near_miss_weight * i.near_miss_sum
-                - s.step_penalty;
+            let inv_scale = 1.0 / s.distance_scale_m;
+            let mut r =
+                s.progress_weight * (i.goal_distance_before_m - i.goal_distance_m) * inv_scale
+                    - s.distance_weight * i.goal_distance_m * inv_scale
+                    - s.heading_weight * i.heading_error_rad.abs() * std::f64::consts::FRAC_1_PI
+                    - s.rudder_weight * i.rudder_fraction
+                    - s.near_miss_weight * i.near_miss_sum
+                    - s.step_penalty;
             r += match i.event {
                 StepEvent::None => 0.0,
                 StepEvent::GoalReached => s.goal_bonus,
@@ -97,7 +101,10 @@ mod tests {
     fn paper() -> RewardConfig {
         RewardConfig {
             preset: RewardPreset::Paper,
-            paper: PaperReward { lambda_collision: 100.0, distance_scale_m: 1000.0 },
+            paper: PaperReward {
+                lambda_collision: 100.0,
+                distance_scale_m: 1000.0,
+            },
             shaped: ShapedReward::default(),
         }
     }
@@ -112,8 +119,14 @@ mod tests {
     /// Eq. 8, collision: R(dist) + R(angle) + R(boat) = −2 − 0.5 − 100 = −102.5.
     #[test]
     fn paper_collision_adds_angle_and_lambda() {
-        assert_eq!(step_reward(&paper(), &inputs(StepEvent::VesselCollision)), -102.5);
-        assert_eq!(step_reward(&paper(), &inputs(StepEvent::ObstacleCollision)), -102.5);
+        assert_eq!(
+            step_reward(&paper(), &inputs(StepEvent::VesselCollision)),
+            -102.5
+        );
+        assert_eq!(
+            step_reward(&paper(), &inputs(StepEvent::ObstacleCollision)),
+            -102.5
+        );
         assert_eq!(step_reward(&paper(), &inputs(StepEvent::OutOfArea)), -102.5);
     }
 
@@ -134,26 +147,102 @@ mod tests {
             obstacle_collision_penalty: 0.0,
             out_of_area_penalty: 0.0,
         };
-        let cfg = |s: ShapedReward| RewardConfig { preset: RewardPreset::Shaped, paper: PaperReward::default(), shaped: s };
+        let cfg = |s: ShapedReward| RewardConfig {
+            preset: RewardPreset::Shaped,
+            paper: PaperReward::default(),
+            shaped: s,
+        };
         let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
         let i = inputs(StepEvent::None);
         // progress: 1.0 · 30/1000 = 0.03
-        assert!(close(step_reward(&cfg(ShapedReward { progress_weight: 1.0, ..zero.clone() }), &i), 0.03));
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    progress_weight: 1.0,
+                    ..zero.clone()
+                }),
+                &i
+            ),
+            0.03
+        ));
         // distance: −0.5 · 2 = −1
-        assert!(close(step_reward(&cfg(ShapedReward { distance_weight: 0.5, ..zero.clone() }), &i), -1.0));
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    distance_weight: 0.5,
+                    ..zero.clone()
+                }),
+                &i
+            ),
+            -1.0
+        ));
         // heading: −0.02 · 0.5/π = −0.0031831
-        assert!(close(step_reward(&cfg(ShapedReward { heading_weight: 0.02, ..zero.clone() }), &i), -0.02 * 0.5 / std::f64::consts::PI));
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    heading_weight: 0.02,
+                    ..zero.clone()
+                }),
+                &i
+            ),
+            -0.02 * 0.5 / std::f64::consts::PI
+        ));
         // rudder: −0.005 · 0.4 = −0.002
-        assert!(close(step_reward(&cfg(ShapedReward { rudder_weight: 0.005, ..zero.clone() }), &i), -0.002));
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    rudder_weight: 0.005,
+                    ..zero.clone()
+                }),
+                &i
+            ),
+            -0.002
+        ));
         // near miss: −0.1 · 0.25 = −0.025
-        assert!(close(step_reward(&cfg(ShapedReward { near_miss_weight: 0.1, ..zero.clone() }), &i), -0.025));
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    near_miss_weight: 0.1,
+                    ..zero.clone()
+                }),
+                &i
+            ),
+            -0.025
+        ));
         // step penalty
-        assert!(close(step_reward(&cfg(ShapedReward { step_penalty: 0.01, ..zero.clone() }), &i), -0.01));
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    step_penalty: 0.01,
+                    ..zero.clone()
+                }),
+                &i
+            ),
+            -0.01
+        ));
         // events
-        let s = ShapedReward { goal_bonus: 5.0, vessel_collision_penalty: 10.0, obstacle_collision_penalty: 7.0, out_of_area_penalty: 3.0, ..zero };
-        assert!(close(step_reward(&cfg(s.clone()), &inputs(StepEvent::GoalReached)), 5.0));
-        assert!(close(step_reward(&cfg(s.clone()), &inputs(StepEvent::VesselCollision)), -10.0));
-        assert!(close(step_reward(&cfg(s.clone()), &inputs(StepEvent::ObstacleCollision)), -7.0));
-        assert!(close(step_reward(&cfg(s), &inputs(StepEvent::OutOfArea)), -3.0));
+        let s = ShapedReward {
+            goal_bonus: 5.0,
+            vessel_collision_penalty: 10.0,
+            obstacle_collision_penalty: 7.0,
+            out_of_area_penalty: 3.0,
+            ..zero
+        };
+        assert!(close(
+            step_reward(&cfg(s.clone()), &inputs(StepEvent::GoalReached)),
+            5.0
+        ));
+        assert!(close(
+            step_reward(&cfg(s.clone()), &inputs(StepEvent::VesselCollision)),
+            -10.0
+        ));
+        assert!(close(
+            step_reward(&cfg(s.clone()), &inputs(StepEvent::ObstacleCollision)),
+            -7.0
+        ));
+        assert!(close(
+            step_reward(&cfg(s), &inputs(StepEvent::OutOfArea)),
+            -3.0
+        ));
     }
 }

@@ -35,15 +35,27 @@ pub struct Cpa {
 #[inline]
 pub fn cpa_relative(px: f64, py: f64, vx: f64, vy: f64) -> Cpa {
     let vv = vx * vx + vy * vy;
-    let tcpa_s = if vv > 1e-12 { -(px * vx + py * vy) / vv } else { 0.0 };
+    let tcpa_s = if vv > 1e-12 {
+        -(px * vx + py * vy) / vv
+    } else {
+        0.0
+    };
     let (dx, dy) = (px + vx * tcpa_s, py + vy * tcpa_s);
-    Cpa { tcpa_s, dcpa_m: (dx * dx + dy * dy).sqrt() }
+    Cpa {
+        tcpa_s,
+        dcpa_m: (dx * dx + dy * dy).sqrt(),
+    }
 }
 
 pub fn cpa(own: &Kinematics, other: &Kinematics) -> Cpa {
     let (vox, voy) = own.velocity_mps();
     let (vtx, vty) = other.velocity_mps();
-    cpa_relative(other.x_m - own.x_m, other.y_m - own.y_m, vtx - vox, vty - voy)
+    cpa_relative(
+        other.x_m - own.x_m,
+        other.y_m - own.y_m,
+        vtx - vox,
+        vty - voy,
+    )
 }
 
 /// Relative bearing of `other` from `own`, clockwise from own heading, in [0, 360).
@@ -85,13 +97,21 @@ pub struct ColregsSectors {
 
 impl Default for ColregsSectors {
     fn default() -> Self {
-        Self { head_on_bearing_deg: 5.0, head_on_course_deg: 5.0, overtaking_course_deg: 67.5 }
+        Self {
+            head_on_bearing_deg: 5.0,
+            head_on_course_deg: 5.0,
+            overtaking_course_deg: 67.5,
+        }
     }
 }
 
 /// Classifies the encounter of `own` with `other` by the sector table of `colregs.md`:
 /// β = relative bearing own → other, C_T = other heading − own heading (both in [0, 360)).
-pub fn classify_encounter(own: &Kinematics, other: &Kinematics, s: &ColregsSectors) -> EncounterClass {
+pub fn classify_encounter(
+    own: &Kinematics,
+    other: &Kinematics,
+    s: &ColregsSectors,
+) -> EncounterClass {
     let beta = relative_bearing_deg(own, other);
     let ct = wrap_360_deg(other.heading_deg - own.heading_deg);
     let beta_signed = if beta > 180.0 { beta - 360.0 } else { beta };
@@ -102,17 +122,26 @@ pub fn classify_encounter(own: &Kinematics, other: &Kinematics, s: &ColregsSecto
     // Overtaking: own is abaft the other's beam (bearing other → own in [112.5, 247.5]),
     // nearly the same course, and faster.
     let beta_other = relative_bearing_deg(other, own);
-    if (112.5..=247.5).contains(&beta_other) && ct_signed.abs() <= s.overtaking_course_deg && own.speed_mps > other.speed_mps {
+    if (112.5..=247.5).contains(&beta_other)
+        && ct_signed.abs() <= s.overtaking_course_deg
+        && own.speed_mps > other.speed_mps
+    {
         return EncounterClass::Overtaking;
     }
-    if (112.5..=247.5).contains(&beta) && ct_signed.abs() <= s.overtaking_course_deg && other.speed_mps > own.speed_mps {
+    if (112.5..=247.5).contains(&beta)
+        && ct_signed.abs() <= s.overtaking_course_deg
+        && other.speed_mps > own.speed_mps
+    {
         return EncounterClass::BeingOvertaken;
     }
     let crossing_lo = s.head_on_bearing_deg;
-    if (crossing_lo..=112.5).contains(&beta) && (180.0 + s.head_on_course_deg..=292.5).contains(&ct) {
+    if (crossing_lo..=112.5).contains(&beta) && (180.0 + s.head_on_course_deg..=292.5).contains(&ct)
+    {
         return EncounterClass::CrossingGiveWay;
     }
-    if (247.5..=360.0 - crossing_lo).contains(&beta) && (67.5..=180.0 - s.head_on_course_deg).contains(&ct) {
+    if (247.5..=360.0 - crossing_lo).contains(&beta)
+        && (67.5..=180.0 - s.head_on_course_deg).contains(&ct)
+    {
         return EncounterClass::CrossingStandOn;
     }
     EncounterClass::NoEncounter
@@ -123,7 +152,12 @@ mod tests {
     use super::*;
 
     fn k(x: f64, y: f64, h: f64, u: f64) -> Kinematics {
-        Kinematics { x_m: x, y_m: y, heading_deg: h, speed_mps: u }
+        Kinematics {
+            x_m: x,
+            y_m: y,
+            heading_deg: h,
+            speed_mps: u,
+        }
     }
 
     /// Own at origin heading north at 5 m/s; other 1000 m east heading west at 5 m/s.
@@ -158,21 +192,42 @@ mod tests {
         let s = ColregsSectors::default();
         let own = k(0.0, 0.0, 0.0, 6.0);
         // Dead ahead, reciprocal course.
-        assert_eq!(classify_encounter(&own, &k(0.0, 2000.0, 180.0, 6.0), &s), EncounterClass::HeadOn);
+        assert_eq!(
+            classify_encounter(&own, &k(0.0, 2000.0, 180.0, 6.0), &s),
+            EncounterClass::HeadOn
+        );
         // On the starboard bow heading west: crossing, own gives way.
-        assert_eq!(classify_encounter(&own, &k(1500.0, 1500.0, 270.0, 6.0), &s), EncounterClass::CrossingGiveWay);
+        assert_eq!(
+            classify_encounter(&own, &k(1500.0, 1500.0, 270.0, 6.0), &s),
+            EncounterClass::CrossingGiveWay
+        );
         // On the port bow heading east: crossing, own stands on.
-        assert_eq!(classify_encounter(&own, &k(-1500.0, 1500.0, 90.0, 6.0), &s), EncounterClass::CrossingStandOn);
+        assert_eq!(
+            classify_encounter(&own, &k(-1500.0, 1500.0, 90.0, 6.0), &s),
+            EncounterClass::CrossingStandOn
+        );
         // Slower ship ahead on the same course: own overtakes.
-        assert_eq!(classify_encounter(&own, &k(0.0, 1000.0, 5.0, 3.0), &s), EncounterClass::Overtaking);
+        assert_eq!(
+            classify_encounter(&own, &k(0.0, 1000.0, 5.0, 3.0), &s),
+            EncounterClass::Overtaking
+        );
         // Faster ship astern on the same course: own is being overtaken.
-        assert_eq!(classify_encounter(&own, &k(50.0, -1000.0, 0.0, 9.0), &s), EncounterClass::BeingOvertaken);
+        assert_eq!(
+            classify_encounter(&own, &k(50.0, -1000.0, 0.0, 9.0), &s),
+            EncounterClass::BeingOvertaken
+        );
         // Diverging: other astern on the port quarter heading away.
-        assert_eq!(classify_encounter(&own, &k(-1000.0, -1000.0, 225.0, 6.0), &s), EncounterClass::NoEncounter);
+        assert_eq!(
+            classify_encounter(&own, &k(-1000.0, -1000.0, 225.0, 6.0), &s),
+            EncounterClass::NoEncounter
+        );
         // Each side of a crossing sees the other role.
         let give = k(0.0, 0.0, 0.0, 6.0);
         let stand = k(1500.0, 1500.0, 270.0, 6.0);
-        assert_eq!(classify_encounter(&stand, &give, &s), EncounterClass::CrossingStandOn);
+        assert_eq!(
+            classify_encounter(&stand, &give, &s),
+            EncounterClass::CrossingStandOn
+        );
     }
 
     #[test]

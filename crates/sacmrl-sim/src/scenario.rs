@@ -109,7 +109,9 @@ pub struct Obstacle {
 
 impl Obstacle {
     pub fn label(&self, index: usize) -> String {
-        self.name.clone().unwrap_or_else(|| format!("obstacle {index}"))
+        self.name
+            .clone()
+            .unwrap_or_else(|| format!("obstacle {index}"))
     }
 }
 
@@ -142,7 +144,9 @@ pub struct VesselSpec {
 
 impl VesselSpec {
     pub fn goal_label(&self) -> String {
-        self.goal_name.clone().unwrap_or_else(|| format!("D{}", self.name))
+        self.goal_name
+            .clone()
+            .unwrap_or_else(|| format!("D{}", self.name))
     }
 }
 
@@ -191,16 +195,36 @@ impl Scenario {
     /// Parses and validates a scenario file's text. `source_name` (usually the path) and the
     /// line of the offending table or key appear in every error.
     pub fn from_toml_str(text: &str, source_name: &str, env: &EnvConfig) -> Result<Self> {
-        let scenario: Scenario = toml::from_str(text)
-            .map_err(|e| SimError::Parse { source_name: source_name.to_string(), message: e.to_string() })?;
+        let scenario: Scenario = toml::from_str(text).map_err(|e| SimError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        })?;
         scenario.validate(env).map_err(|e| match e {
-            SimError::InvalidScenario { field, message, line: None, .. } => {
+            SimError::InvalidScenario {
+                field,
+                message,
+                line: None,
+                ..
+            } => {
                 let line = locate(text, &field);
-                SimError::InvalidScenario { source_name: source_name.to_string(), line, field, message }
+                SimError::InvalidScenario {
+                    source_name: source_name.to_string(),
+                    line,
+                    field,
+                    message,
+                }
             }
-            SimError::InvalidScenario { field, message, line, .. } => {
-                SimError::InvalidScenario { source_name: source_name.to_string(), line, field, message }
-            }
+            SimError::InvalidScenario {
+                field,
+                message,
+                line,
+                ..
+            } => SimError::InvalidScenario {
+                source_name: source_name.to_string(),
+                line,
+                field,
+                message,
+            },
             other => other,
         })?;
         Ok(scenario)
@@ -222,7 +246,12 @@ impl Scenario {
             message,
         };
         let a = &self.area;
-        for (f, v) in [("x_min_m", a.x_min_m), ("x_max_m", a.x_max_m), ("y_min_m", a.y_min_m), ("y_max_m", a.y_max_m)] {
+        for (f, v) in [
+            ("x_min_m", a.x_min_m),
+            ("x_max_m", a.x_max_m),
+            ("y_min_m", a.y_min_m),
+            ("y_max_m", a.y_max_m),
+        ] {
             if !v.is_finite() {
                 return Err(invalid(format!("area.{f}"), format!("{v} is not finite")));
             }
@@ -233,26 +262,44 @@ impl Scenario {
         if let Some(d) = self.max_duration_s
             && !(d.is_finite() && d > 0.0)
         {
-            return Err(invalid("max_duration_s".into(), format!("{d} must be positive")));
+            return Err(invalid(
+                "max_duration_s".into(),
+                format!("{d} must be positive"),
+            ));
         }
         for (i, o) in self.obstacles.iter().enumerate() {
             if !(o.x_m.is_finite() && o.y_m.is_finite()) {
-                return Err(invalid(format!("obstacles[{i}].x_m"), "position is not finite".into()));
+                return Err(invalid(
+                    format!("obstacles[{i}].x_m"),
+                    "position is not finite".into(),
+                ));
             }
             if !(o.radius_m.is_finite() && o.radius_m > 0.0) {
-                return Err(invalid(format!("obstacles[{i}].radius_m"), format!("{} must be positive", o.radius_m)));
+                return Err(invalid(
+                    format!("obstacles[{i}].radius_m"),
+                    format!("{} must be positive", o.radius_m),
+                ));
             }
         }
         if self.vessels.is_empty() {
-            return Err(invalid("vessels".into(), "a scenario needs at least one vessel".into()));
+            return Err(invalid(
+                "vessels".into(),
+                "a scenario needs at least one vessel".into(),
+            ));
         }
         if self.vessels.len() > 32 {
-            return Err(invalid("vessels".into(), format!("{} vessels, at most 32", self.vessels.len())));
+            return Err(invalid(
+                "vessels".into(),
+                format!("{} vessels, at most 32", self.vessels.len()),
+            ));
         }
         for (i, v) in self.vessels.iter().enumerate() {
             let who = format!("vessels[{i}] (`{}`)", v.name);
             if self.vessels[..i].iter().any(|u| u.name == v.name) {
-                return Err(invalid(format!("{who}.name"), "duplicate vessel name".into()));
+                return Err(invalid(
+                    format!("{who}.name"),
+                    "duplicate vessel name".into(),
+                ));
             }
             let Some(t) = env.vessel_type(&v.vessel_type) else {
                 return Err(invalid(
@@ -260,11 +307,21 @@ impl Scenario {
                     format!(
                         "unknown vessel type `{}` (known: {})",
                         v.vessel_type,
-                        env.vessel_types.keys().cloned().collect::<Vec<_>>().join(", ")
+                        env.vessel_types
+                            .keys()
+                            .cloned()
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     ),
                 ));
             };
-            for (f, x) in [("x_m", v.x_m), ("y_m", v.y_m), ("heading_deg", v.heading_deg), ("goal_x_m", v.goal_x_m), ("goal_y_m", v.goal_y_m)] {
+            for (f, x) in [
+                ("x_m", v.x_m),
+                ("y_m", v.y_m),
+                ("heading_deg", v.heading_deg),
+                ("goal_x_m", v.goal_x_m),
+                ("goal_y_m", v.goal_y_m),
+            ] {
                 if !x.is_finite() {
                     return Err(invalid(format!("{who}.{f}"), format!("{x} is not finite")));
                 }
@@ -272,18 +329,33 @@ impl Scenario {
             if let Some(s) = v.speed_mps
                 && !(s.is_finite() && s > 0.0 && s < 30.0)
             {
-                return Err(invalid(format!("{who}.speed_mps"), format!("{s} must be in (0, 30) m/s")));
+                return Err(invalid(
+                    format!("{who}.speed_mps"),
+                    format!("{s} must be in (0, 30) m/s"),
+                ));
             }
             if !(v.goal_radius_m.is_finite() && v.goal_radius_m > 0.0) {
-                return Err(invalid(format!("{who}.goal_radius_m"), format!("{} must be positive", v.goal_radius_m)));
+                return Err(invalid(
+                    format!("{who}.goal_radius_m"),
+                    format!("{} must be positive", v.goal_radius_m),
+                ));
             }
             if !a.contains(v.x_m, v.y_m) {
-                return Err(invalid(format!("{who}.x_m"), format!("start ({}, {}) is outside the area", v.x_m, v.y_m)));
+                return Err(invalid(
+                    format!("{who}.x_m"),
+                    format!("start ({}, {}) is outside the area", v.x_m, v.y_m),
+                ));
             }
             if !a.contains(v.goal_x_m, v.goal_y_m) {
-                return Err(invalid(format!("{who}.goal_x_m"), format!("goal ({}, {}) is outside the area", v.goal_x_m, v.goal_y_m)));
+                return Err(invalid(
+                    format!("{who}.goal_x_m"),
+                    format!("goal ({}, {}) is outside the area", v.goal_x_m, v.goal_y_m),
+                ));
             }
-            let clearance = env.collision.obstacle_clearance_m.unwrap_or(0.5 * t.length_m);
+            let clearance = env
+                .collision
+                .obstacle_clearance_m
+                .unwrap_or(0.5 * t.length_m);
             for (j, o) in self.obstacles.iter().enumerate() {
                 let d = ((v.x_m - o.x_m).powi(2) + (v.y_m - o.y_m).powi(2)).sqrt();
                 if d < o.radius_m + clearance {
@@ -291,7 +363,10 @@ impl Scenario {
                         format!("{who}.x_m"),
                         format!(
                             "starts inside obstacle `{}` (distance {:.1} m < radius {:.1} m + clearance {:.1} m)",
-                            o.label(j), d, o.radius_m, clearance
+                            o.label(j),
+                            d,
+                            o.radius_m,
+                            clearance
                         ),
                     ));
                 }
@@ -299,7 +374,12 @@ impl Scenario {
                 if dg < o.radius_m {
                     return Err(invalid(
                         format!("{who}.goal_x_m"),
-                        format!("goal lies inside obstacle `{}` (distance {:.1} m < radius {:.1} m)", o.label(j), dg, o.radius_m),
+                        format!(
+                            "goal lies inside obstacle `{}` (distance {:.1} m < radius {:.1} m)",
+                            o.label(j),
+                            dg,
+                            o.radius_m
+                        ),
                     ));
                 }
             }
@@ -311,7 +391,10 @@ impl Scenario {
                     let d = ((vi.x_m - vj.x_m).powi(2) + (vi.y_m - vj.y_m).powi(2)).sqrt();
                     return Err(invalid(
                         format!("vessels[{j}] (`{}`).x_m", vj.name),
-                        format!("starts in collision with `{}` (separation {d:.1} m)", vi.name),
+                        format!(
+                            "starts in collision with `{}` (separation {d:.1} m)",
+                            vi.name
+                        ),
                     ));
                 }
             }
@@ -323,7 +406,9 @@ impl Scenario {
         let (vi, vj) = (&self.vessels[i], &self.vessels[j]);
         let (dx, dy) = (vj.x_m - vi.x_m, vj.y_m - vi.y_m);
         match env.collision.vessel_model {
-            VesselCollisionModel::Circle => dx * dx + dy * dy < env.collision.safety_distance_m.powi(2),
+            VesselCollisionModel::Circle => {
+                dx * dx + dy * dy < env.collision.safety_distance_m.powi(2)
+            }
             VesselCollisionModel::Domain => {
                 let ti = &env.vessel_types[&vi.vessel_type];
                 let tj = &env.vessel_types[&vj.vessel_type];
@@ -380,7 +465,9 @@ fn locate(text: &str, field: &str) -> Option<usize> {
     text.lines()
         .position(|l| {
             let t = l.trim_start();
-            t.starts_with(&format!("[{key}]")) || t.strip_prefix(key).is_some_and(|r| r.trim_start().starts_with('='))
+            t.starts_with(&format!("[{key}]"))
+                || t.strip_prefix(key)
+                    .is_some_and(|r| r.trim_start().starts_with('='))
         })
         .map(|n| n + 1)
 }
@@ -439,39 +526,62 @@ goal_y_m = 3500.0
     #[test]
     fn unknown_field_error_names_file_line_and_field() {
         let text = TWO_SHIPS.replace("heading_deg = 0.0", "heading = 0.0");
-        let err = Scenario::from_toml_str(&text, "bad.toml", &EnvConfig::default()).unwrap_err().to_string();
+        let err = Scenario::from_toml_str(&text, "bad.toml", &EnvConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(err.starts_with("bad.toml"), "{err}");
         assert!(err.contains("heading"), "{err}");
-        let line = text.lines().position(|l| l.starts_with("heading =")).unwrap() + 1;
+        let line = text
+            .lines()
+            .position(|l| l.starts_with("heading ="))
+            .unwrap()
+            + 1;
         assert!(err.contains(&format!("line {line}")), "{err}");
     }
 
     #[test]
     fn vessel_inside_obstacle_is_an_error_with_line() {
         let text = TWO_SHIPS.replace("x_m = 500.0\ny_m = 2000.0", "x_m = 2000.0\ny_m = 2950.0");
-        let err = Scenario::from_toml_str(&text, "rock.toml", &EnvConfig::default()).unwrap_err().to_string();
+        let err = Scenario::from_toml_str(&text, "rock.toml", &EnvConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("inside obstacle `rock`"), "{err}");
         assert!(err.contains("vessels[0]"), "{err}");
         let vessels_start = text.lines().position(|l| l == "[[vessels]]").unwrap();
-        let line = vessels_start + text.lines().skip(vessels_start).position(|l| l == "x_m = 2000.0").unwrap() + 1;
+        let line = vessels_start
+            + text
+                .lines()
+                .skip(vessels_start)
+                .position(|l| l == "x_m = 2000.0")
+                .unwrap()
+            + 1;
         assert!(err.contains(&format!("line {line}")), "{err}");
     }
 
     #[test]
     fn vessels_starting_in_collision_are_an_error() {
         let text = TWO_SHIPS.replace("x_m = 2000.0\ny_m = 500.0", "x_m = 550.0\ny_m = 2050.0");
-        let err = Scenario::from_toml_str(&text, "c.toml", &EnvConfig::default()).unwrap_err().to_string();
+        let err = Scenario::from_toml_str(&text, "c.toml", &EnvConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("starts in collision with `A`"), "{err}");
     }
 
     #[test]
     fn wrong_type_and_unknown_controller_are_errors() {
         let text = TWO_SHIPS.replace("controller = \"keep-course\"", "controller = \"autopilot\"");
-        let err = Scenario::from_toml_str(&text, "c.toml", &EnvConfig::default()).unwrap_err().to_string();
+        let err = Scenario::from_toml_str(&text, "c.toml", &EnvConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("autopilot"), "{err}");
         let text = TWO_SHIPS.replacen("name = \"B\"", "name = \"B\"\ntype = \"submarine\"", 1);
-        let err = Scenario::from_toml_str(&text, "c.toml", &EnvConfig::default()).unwrap_err().to_string();
-        assert!(err.contains("unknown vessel type `submarine`") && err.contains("type"), "{err}");
+        let err = Scenario::from_toml_str(&text, "c.toml", &EnvConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("unknown vessel type `submarine`") && err.contains("type"),
+            "{err}"
+        );
     }
 
     #[test]

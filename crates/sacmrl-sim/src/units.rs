@@ -54,13 +54,62 @@ pub fn bearing_rad(dx_m: f64, dy_m: f64) -> f64 {
 /// keeps the mirror symmetry of the dynamics exact.
 #[inline]
 pub fn sin_cos_small(a: f64) -> (f64, f64) {
+    // Reciprocal factorial ratios as constants: multiplications, not divisions, in the hot path.
+    const S3: f64 = 1.0 / 6.0;
+    const S5: f64 = 1.0 / 20.0;
+    const S7: f64 = 1.0 / 42.0;
+    const C2: f64 = 1.0 / 2.0;
+    const C4: f64 = 1.0 / 12.0;
+    const C6: f64 = 1.0 / 30.0;
+    const C8: f64 = 1.0 / 56.0;
     if a.abs() > 0.3 {
         return a.sin_cos();
     }
     let a2 = a * a;
-    let sin = a * (1.0 - a2 / 6.0 * (1.0 - a2 / 20.0 * (1.0 - a2 / 42.0)));
-    let cos = 1.0 - a2 / 2.0 * (1.0 - a2 / 12.0 * (1.0 - a2 / 30.0 * (1.0 - a2 / 56.0)));
+    let sin = a * (1.0 - a2 * S3 * (1.0 - a2 * S5 * (1.0 - a2 * S7)));
+    let cos = 1.0 - a2 * C2 * (1.0 - a2 * C4 * (1.0 - a2 * C6 * (1.0 - a2 * C8)));
     (sin, cos)
+}
+
+/// atan2 by a minimax polynomial on [0, 1] after octant reduction: absolute error below 3e-7
+/// rad (2e-5 degrees), several times faster than the library call. Odd in `y`, so mirrored
+/// inputs give exactly mirrored angles. Used where the simulator needs an angle for a reward
+/// term, not for dynamics.
+#[inline]
+pub fn fast_atan2(y: f64, x: f64) -> f64 {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let (num, den, swap) = if ay > ax {
+        (ax, ay, true)
+    } else {
+        (ay, ax, false)
+    };
+    if den == 0.0 {
+        // Both zero: the library's conventions (±0 or ±π by the signs).
+        return y.atan2(x);
+    }
+    let t = num / den;
+    let t2 = t * t;
+    // Near-minimax odd polynomial for atan(t) on [0, 1] (iteratively reweighted least squares,
+    // max error 2.5e-7 rad).
+    const C: [f64; 7] = [
+        0.999_996_112_550_805_7,
+        -0.333_173_713_685_502_75,
+        0.198_078_460_350_879_56,
+        -0.132_334_597_733_279_7,
+        0.079_625_848_500_438_69,
+        -0.033_606_129_638_878_13,
+        0.006_812_431_438_601_795,
+    ];
+    let mut r = t
+        * (C[0] + t2 * (C[1] + t2 * (C[2] + t2 * (C[3] + t2 * (C[4] + t2 * (C[5] + t2 * C[6]))))));
+    if swap {
+        r = FRAC_PI_2 - r;
+    }
+    if x < 0.0 {
+        r = PI - r;
+    }
+    r.copysign(y)
 }
 
 #[cfg(test)]
@@ -84,6 +133,24 @@ mod tests {
         assert!((bearing_rad(0.0, 1.0) - 0.0).abs() < 1e-15); // north
         assert!((bearing_rad(1.0, 0.0) - PI / 2.0).abs() < 1e-15); // east
         assert!((bearing_rad(-1.0, 0.0) + PI / 2.0).abs() < 1e-15); // west
+    }
+
+    #[test]
+    fn fast_atan2_matches_the_library_everywhere() {
+        let mut worst = 0.0f64;
+        for i in 0..2000 {
+            let a = -PI + TAU * (i as f64 + 0.5) / 2000.0;
+            for r in [1e-3, 1.0, 1e4] {
+                let (y, x) = (r * a.sin(), r * a.cos());
+                let err = (fast_atan2(y, x) - y.atan2(x)).abs();
+                worst = worst.max(err);
+                assert_eq!(fast_atan2(-y, x), -fast_atan2(y, x));
+            }
+        }
+        assert!(worst < 3e-7, "worst error {worst}");
+        assert_eq!(fast_atan2(0.0, 1.0), 0.0);
+        assert!((fast_atan2(1.0, 0.0) - PI / 2.0).abs() < 1e-12);
+        assert!((fast_atan2(0.0, -1.0) - PI).abs() < 1e-12);
     }
 
     #[test]

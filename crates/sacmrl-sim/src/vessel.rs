@@ -223,7 +223,15 @@ pub struct VesselState {
 impl VesselState {
     pub fn new(x_m: f64, y_m: f64, heading_rad: f64) -> Self {
         let (sin_psi, cos_psi) = heading_rad.sin_cos();
-        Self { x_m, y_m, heading_rad, sin_psi, cos_psi, yaw_rate_rad_per_s: 0.0, rudder_rad: 0.0 }
+        Self {
+            x_m,
+            y_m,
+            heading_rad,
+            sin_psi,
+            cos_psi,
+            yaw_rate_rad_per_s: 0.0,
+            rudder_rad: 0.0,
+        }
     }
 }
 
@@ -262,7 +270,7 @@ pub fn integrate(
 
 /// One classical RK4 step of length `h` with the rudder moving linearly at `slope` (rad/s)
 /// from its current angle.
-#[inline]
+#[inline(always)]
 fn rk4_phase(d: &Dynamics, s: &mut VesselState, speed_mps: f64, h: f64, slope: f64) {
     let d0 = s.rudder_rad;
     let d_half = d0 + slope * 0.5 * h;
@@ -290,10 +298,11 @@ fn rk4_phase(d: &Dynamics, s: &mut VesselState, speed_mps: f64, h: f64, slope: f
     // sin(ψ0 + a) = s0 ca + c0 sa;  cos(ψ0 + a) = c0 ca − s0 sa.
     let sin_sum = s0 + 2.0 * (s0 * ca + c0 * sa) + 2.0 * (s0 * cb + c0 * sb) + (s0 * cc + c0 * sc);
     let cos_sum = c0 + 2.0 * (c0 * ca - s0 * sa) + 2.0 * (c0 * cb - s0 * sb) + (c0 * cc - s0 * sc);
-    s.x_m += speed_mps * h / 6.0 * sin_sum;
-    s.y_m += speed_mps * h / 6.0 * cos_sum;
+    let h6 = h * (1.0 / 6.0);
+    s.x_m += speed_mps * h6 * sin_sum;
+    s.y_m += speed_mps * h6 * cos_sum;
 
-    let dpsi = h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p);
+    let dpsi = h6 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p);
     let (sd, cd) = sin_cos_small(dpsi);
     let mut sin1 = s0 * cd + c0 * sd;
     let mut cos1 = c0 * cd - s0 * sd;
@@ -305,7 +314,7 @@ fn rk4_phase(d: &Dynamics, s: &mut VesselState, speed_mps: f64, h: f64, slope: f
     s.cos_psi = cos1;
     s.heading_rad = crate::units::wrap_pi(s.heading_rad + dpsi);
 
-    let r1 = r0 + h / 6.0 * (k1r + 2.0 * k2r + 2.0 * k3r + k4r);
+    let r1 = r0 + h6 * (k1r + 2.0 * k2r + 2.0 * k3r + k4r);
     s.yaw_rate_rad_per_s = r1.clamp(-d.max_yaw_rate_rad_per_s, d.max_yaw_rate_rad_per_s);
     s.rudder_rad = d_full;
 }
@@ -334,7 +343,14 @@ mod tests {
         let mut s = VesselState::new(0.0, 0.0, 0.0);
         let steps = (seconds / dt).round() as usize;
         for _ in 0..steps {
-            integrate(&d, &mut s, deg_to_rad(rudder_deg), t.service_speed_mps, dt, 1);
+            integrate(
+                &d,
+                &mut s,
+                deg_to_rad(rudder_deg),
+                t.service_speed_mps,
+                dt,
+                1,
+            );
         }
         s
     }
@@ -346,7 +362,11 @@ mod tests {
         let t = linear_type();
         let s = run(&t, 15.0, 1500.0, 1.0); // 30 time constants: transient is e^-30
         let r = s.yaw_rate_rad_per_s;
-        assert!((rad_to_deg(r) - 0.75).abs() < 1e-9, "steady yaw rate {} deg/s", rad_to_deg(r));
+        assert!(
+            (rad_to_deg(r) - 0.75).abs() < 1e-9,
+            "steady yaw rate {} deg/s",
+            rad_to_deg(r)
+        );
         let radius = t.service_speed_mps / r;
         assert!((radius - 458.366).abs() < 0.01, "radius {radius}");
         assert!((t.steady_yaw_rate_rad_per_s(deg_to_rad(15.0)) - r).abs() < 1e-12);
@@ -366,7 +386,11 @@ mod tests {
         for _ in 0..500 {
             integrate(&d, &mut s, deg_to_rad(15.0), t.service_speed_mps, 1.0, 1);
             let dist = ((s.x_m - cx).powi(2) + (s.y_m - cy).powi(2)).sqrt();
-            assert!((dist - radius).abs() < 1e-6, "off the circle by {}", dist - radius);
+            assert!(
+                (dist - radius).abs() < 1e-6,
+                "off the circle by {}",
+                dist - radius
+            );
         }
     }
 
@@ -392,7 +416,10 @@ mod tests {
         let d = Dynamics::from_type(&t);
         let mut s = VesselState::new(0.0, 0.0, 0.0);
         integrate(&d, &mut s, deg_to_rad(35.0), 6.0, 1.0, 1);
-        assert!((rad_to_deg(s.rudder_rad) - 5.0).abs() < 1e-12, "rudder moves 5°/s");
+        assert!(
+            (rad_to_deg(s.rudder_rad) - 5.0).abs() < 1e-12,
+            "rudder moves 5°/s"
+        );
         for _ in 0..600 {
             integrate(&d, &mut s, deg_to_rad(35.0), 6.0, 1.0, 1);
             assert!(rad_to_deg(s.yaw_rate_rad_per_s) <= 1.0 + 1e-12);

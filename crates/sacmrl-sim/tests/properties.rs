@@ -32,9 +32,19 @@ fn mirrored_chooser(seed: u64) -> impl FnMut(&StepOutput, &mut [u8]) {
     }
 }
 
-fn run(scenario: &Scenario, override_controller: Option<Controller>, chooser: &mut dyn FnMut(&StepOutput, &mut [u8])) -> EpisodeRecord {
+fn run(
+    scenario: &Scenario,
+    override_controller: Option<Controller>,
+    chooser: &mut dyn FnMut(&StepOutput, &mut [u8]),
+) -> EpisodeRecord {
     let mut c = chooser;
-    run_episode(&EnvConfig::default(), Arc::new(scenario.clone()), override_controller, &mut c).unwrap()
+    run_episode(
+        &EnvConfig::default(),
+        Arc::new(scenario.clone()),
+        override_controller,
+        &mut c,
+    )
+    .unwrap()
 }
 
 fn scenario() -> Scenario {
@@ -53,16 +63,34 @@ fn mirrored_scenario_gives_mirrored_tracks() {
         let b = run(&m, override_controller, &mut mirrored_chooser(11));
         assert_eq!(a.frames.len(), b.frames.len(), "same episode length");
         assert_eq!(
-            a.summary.vessels.iter().map(|v| v.outcome).collect::<Vec<_>>(),
-            b.summary.vessels.iter().map(|v| v.outcome).collect::<Vec<_>>()
+            a.summary
+                .vessels
+                .iter()
+                .map(|v| v.outcome)
+                .collect::<Vec<_>>(),
+            b.summary
+                .vessels
+                .iter()
+                .map(|v| v.outcome)
+                .collect::<Vec<_>>()
         );
         for (fa, fb) in a.frames.iter().zip(&b.frames) {
             for (va, vb) in fa.vessels.iter().zip(&fb.vessels) {
                 assert!((va.x_m - vb.x_m).abs() < 1e-9, "x {} vs {}", va.x_m, vb.x_m);
-                assert!((va.y_m + vb.y_m).abs() < 1e-9, "y {} vs −{}", va.y_m, vb.y_m);
+                assert!(
+                    (va.y_m + vb.y_m).abs() < 1e-9,
+                    "y {} vs −{}",
+                    va.y_m,
+                    vb.y_m
+                );
                 let mirrored_heading = (540.0 - va.heading_deg) % 360.0;
                 let dh = ((mirrored_heading - vb.heading_deg + 540.0) % 360.0) - 180.0;
-                assert!(dh.abs() < 1e-9, "heading {} vs {}", va.heading_deg, vb.heading_deg);
+                assert!(
+                    dh.abs() < 1e-9,
+                    "heading {} vs {}",
+                    va.heading_deg,
+                    vb.heading_deg
+                );
                 assert!((va.rudder_deg + vb.rudder_deg).abs() < 1e-9);
                 assert!((va.episode_return - vb.episode_return).abs() < 1e-9);
             }

@@ -41,7 +41,12 @@ fn d32() -> usize {
 
 impl Default for ModelSection {
     fn default() -> Self {
-        Self { encoder_hidden: 64, thought_dim: 64, gru_hidden: 64, attention_dim: 32 }
+        Self {
+            encoder_hidden: 64,
+            thought_dim: 64,
+            gru_hidden: 64,
+            attention_dim: 32,
+        }
     }
 }
 
@@ -90,7 +95,12 @@ fn default_checkpoint_every() -> u64 {
 
 impl Default for RunSection {
     fn default() -> Self {
-        Self { updates: default_updates(), workers: 0, queue_capacity: default_queue_capacity(), checkpoint_every_updates: default_checkpoint_every() }
+        Self {
+            updates: default_updates(),
+            workers: 0,
+            queue_capacity: default_queue_capacity(),
+            checkpoint_every_updates: default_checkpoint_every(),
+        }
     }
 }
 
@@ -129,7 +139,13 @@ fn default_eval_seed() -> u64 {
 
 impl Default for EvalSection {
     fn default() -> Self {
-        Self { generator: None, fixed_z: None, maps: default_maps(), seed: default_eval_seed(), action_selection: default_eval_selection() }
+        Self {
+            generator: None,
+            fixed_z: None,
+            maps: default_maps(),
+            seed: default_eval_seed(),
+            action_selection: default_eval_selection(),
+        }
     }
 }
 
@@ -174,7 +190,9 @@ fn default_seed() -> u64 {
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (base.get_mut(&k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("kind") => merge(b, o),
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if !o.contains_key("kind") => {
+                merge(b, o)
+            }
             (_, v) => {
                 base.insert(k, v);
             }
@@ -184,14 +202,25 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 
 fn load_table(path: &Path, depth: usize) -> Result<toml::Table, TrainError> {
     if depth > 8 {
-        return Err(TrainError::Config { path: path.display().to_string(), message: "`base` chain deeper than 8".into() });
+        return Err(TrainError::Config {
+            path: path.display().to_string(),
+            message: "`base` chain deeper than 8".into(),
+        });
     }
-    let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io { path: path.display().to_string(), message: e.to_string() })?;
-    let mut table: toml::Table =
-        toml::from_str(&text).map_err(|e| TrainError::Config { path: path.display().to_string(), message: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| TrainError::Config {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
     if let Some(base) = table.remove("base") {
         let toml::Value::String(rel) = base else {
-            return Err(TrainError::Config { path: path.display().to_string(), message: "`base` must be a path string".into() });
+            return Err(TrainError::Config {
+                path: path.display().to_string(),
+                message: "`base` must be a path string".into(),
+            });
         };
         let base_path: PathBuf = path.parent().unwrap_or(Path::new(".")).join(rel);
         let mut merged = load_table(&base_path, depth + 1)?;
@@ -210,9 +239,15 @@ impl TrainConfig {
 
     /// Parses a config text without `base`.
     pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self, TrainError> {
-        let table: toml::Table = toml::from_str(text).map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| TrainError::Config {
+            path: source_name.into(),
+            message: e.to_string(),
+        })?;
         if table.contains_key("base") {
-            return Err(TrainError::Config { path: source_name.into(), message: "`base` needs a file path: use TrainConfig::load".into() });
+            return Err(TrainError::Config {
+                path: source_name.into(),
+                message: "`base` needs a file path: use TrainConfig::load".into(),
+            });
         }
         Self::from_table(table, source_name)
     }
@@ -220,10 +255,19 @@ impl TrainConfig {
     fn from_table(table: toml::Table, source_name: &str) -> Result<Self, TrainError> {
         // Re-serialise so that errors of the merged table still name keys (and lines of the
         // merged text, which equal the file's for configs without `base`).
-        let text = toml::to_string(&table).map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
-        let mut config: TrainConfig = toml::from_str(&text).map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
+        let text = toml::to_string(&table).map_err(|e| TrainError::Config {
+            path: source_name.into(),
+            message: e.to_string(),
+        })?;
+        let mut config: TrainConfig = toml::from_str(&text).map_err(|e| TrainError::Config {
+            path: source_name.into(),
+            message: e.to_string(),
+        })?;
         config.env = config.env.resolved();
-        config.validate().map_err(|e| TrainError::Config { path: source_name.into(), message: e.to_string() })?;
+        config.validate().map_err(|e| TrainError::Config {
+            path: source_name.into(),
+            message: e.to_string(),
+        })?;
         Ok(config)
     }
 
@@ -233,13 +277,21 @@ impl TrainConfig {
         if self.run.updates == 0 {
             return Err(TrainError::Invalid("run.updates must be ≥ 1".into()));
         }
+        if self.run.checkpoint_every_updates == 0 {
+            return Err(TrainError::Invalid(
+                "run.checkpoint_every_updates must be ≥ 1".into(),
+            ));
+        }
         if self.run.queue_capacity == 0 {
             return Err(TrainError::Invalid("run.queue_capacity must be ≥ 1".into()));
         }
         if self.eval.maps == 0 {
             return Err(TrainError::Invalid("eval.maps must be ≥ 1".into()));
         }
-        self.model.model_config(self.env.obs_dim()).validate().map_err(|e| TrainError::Invalid(e.to_string()))?;
+        self.model
+            .model_config(self.env.obs_dim())
+            .validate()
+            .map_err(|e| TrainError::Invalid(e.to_string()))?;
         Ok(())
     }
 

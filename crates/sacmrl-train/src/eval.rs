@@ -19,7 +19,11 @@ use crate::TrainError;
 /// Who steers the `policy` vessels during evaluation.
 #[derive(Debug, Clone)]
 pub enum EvalController {
-    Policy { weights: Box<PolicyWeights>, comm_range_m: f64, selection: ActionSelection },
+    Policy {
+        weights: Box<PolicyWeights>,
+        comm_range_m: f64,
+        selection: ActionSelection,
+    },
     Scripted(Controller),
 }
 
@@ -67,14 +71,29 @@ pub fn generate_maps(
     let g = generators::by_name(generator)?;
     for name in fixed_z.keys() {
         if !g.dims().iter().any(|d| d.name == name) {
-            return Err(TrainError::Invalid(format!("generator `{generator}` has no z dimension `{name}`")));
+            return Err(TrainError::Invalid(format!(
+                "generator `{generator}` has no z dimension `{name}`"
+            )));
         }
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|k| {
-            let z: Vec<f64> = g.dims().iter().map(|d| fixed_z.get(d.name).copied().unwrap_or_else(|| rng.random::<f64>())).collect();
-            Ok(Arc::new(g.generate(&z, seed.wrapping_add(k as u64), env)?))
+            let z: Vec<f64> = g
+                .dims()
+                .iter()
+                .map(|d| {
+                    fixed_z
+                        .get(d.name)
+                        .copied()
+                        .unwrap_or_else(|| rng.random::<f64>())
+                })
+                .collect();
+            Ok(Arc::new(g.generate(
+                &z,
+                seed.wrapping_add(k as u64),
+                env,
+            )?))
         })
         .collect()
 }
@@ -89,8 +108,17 @@ pub fn evaluate(
     let mut records = Vec::with_capacity(maps.len());
     for (k, map) in maps.iter().enumerate() {
         let record = match controller {
-            EvalController::Policy { weights, comm_range_m, selection } => {
-                let mut chooser = PolicyChooser::new(weights, *selection, *comm_range_m, seed.wrapping_add(k as u64))?;
+            EvalController::Policy {
+                weights,
+                comm_range_m,
+                selection,
+            } => {
+                let mut chooser = PolicyChooser::new(
+                    weights,
+                    *selection,
+                    *comm_range_m,
+                    seed.wrapping_add(k as u64),
+                )?;
                 run_episode(env, map.clone(), None, &mut chooser)?
             }
             EvalController::Scripted(c) => run_episode(env, map.clone(), Some(*c), &mut amidships)?,

@@ -1,6 +1,8 @@
 //! Figures: recorded episodes as path diagrams (Fig. 7) and training curves (Fig. 4).
 
-use sacmrl_render::{AreaRect, EventMark, MarkKind, ObstacleCircle, PathDiagram, TrackPoint, VesselTrack};
+use sacmrl_render::{
+    AreaRect, EventMark, MarkKind, ObstacleCircle, PathDiagram, TrackPoint, VesselTrack,
+};
 use sacmrl_sim::env::VesselStatus;
 use sacmrl_sim::episode::EpisodeRecord;
 use sacmrl_sim::{Controller, Outcome};
@@ -20,7 +22,12 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
                 if done {
                     break;
                 }
-                track.push(TrackPoint { t_s: f.t_s, x_m: view.x_m, y_m: view.y_m, heading_deg: view.heading_deg });
+                track.push(TrackPoint {
+                    t_s: f.t_s,
+                    x_m: view.x_m,
+                    y_m: view.y_m,
+                    heading_deg: view.heading_deg,
+                });
                 if let VesselStatus::Done(o) = view.status {
                     done = true;
                     let kind = match o {
@@ -31,8 +38,17 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
                         Outcome::Timeout => None,
                     };
                     if let Some(kind) = kind {
-                        let label = record.summary.vessels[v].collided_with.as_ref().map(|w| format!("{} × {w}", spec.name));
-                        events.push(EventMark { t_s: f.t_s, x_m: view.x_m, y_m: view.y_m, kind, label });
+                        let label = record.summary.vessels[v]
+                            .collided_with
+                            .as_ref()
+                            .map(|w| format!("{} × {w}", spec.name));
+                        events.push(EventMark {
+                            t_s: f.t_s,
+                            x_m: view.x_m,
+                            y_m: view.y_m,
+                            kind,
+                            label,
+                        });
                     }
                 }
             }
@@ -44,7 +60,8 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
                 goal_x_m: spec.goal_x_m,
                 goal_y_m: spec.goal_y_m,
                 goal_radius_m: spec.goal_radius_m,
-                is_policy: spec.controller == Controller::Policy && record.controller_override.is_none(),
+                is_policy: spec.controller == Controller::Policy
+                    && record.controller_override.is_none(),
                 track,
                 events,
             }
@@ -52,7 +69,12 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
         .collect();
     PathDiagram {
         title: title.to_string(),
-        area: AreaRect { x_min_m: s.area.x_min_m, x_max_m: s.area.x_max_m, y_min_m: s.area.y_min_m, y_max_m: s.area.y_max_m },
+        area: AreaRect {
+            x_min_m: s.area.x_min_m,
+            x_max_m: s.area.x_max_m,
+            y_min_m: s.area.y_min_m,
+            y_max_m: s.area.y_max_m,
+        },
         obstacles: obstacle_circles(&s.obstacles),
         vessels,
         time_mark_interval_s: 100.0,
@@ -68,43 +90,81 @@ fn obstacle_circles(obstacles: &[sacmrl_sim::scenario::Obstacle]) -> Vec<Obstacl
         .iter()
         .map(|o| {
             let label = o.name.as_ref().and_then(|n| {
-                let base = n.trim_end_matches(|c: char| c.is_ascii_digit() || c == ' ').to_string();
+                let base = n
+                    .trim_end_matches(|c: char| c.is_ascii_digit() || c == ' ')
+                    .to_string();
                 seen.insert(base.clone()).then_some(base)
             });
-            ObstacleCircle { x_m: o.x_m, y_m: o.y_m, radius_m: o.radius_m, label }
+            ObstacleCircle {
+                x_m: o.x_m,
+                y_m: o.y_m,
+                radius_m: o.radius_m,
+                label,
+            }
         })
         .collect()
 }
 
 /// Fig. 4-style curves of a run: `training.png/svg` (mean meta-rollout return per update with a
 /// moving average and ±1 std band) and `collision_rate.png/svg` (collision and success rates).
-pub fn training_curves(history: &[crate::Progress], out_dir: &std::path::Path) -> Result<(), crate::TrainError> {
-    use sacmrl_render::{LineChart, Series, moving_average, moving_std_band, write_line_chart_png, write_line_chart_svg};
+pub fn training_curves(
+    history: &[crate::Progress],
+    out_dir: &std::path::Path,
+) -> Result<(), crate::TrainError> {
+    use sacmrl_render::{
+        LineChart, Series, moving_average, moving_std_band, write_line_chart_png,
+        write_line_chart_svg,
+    };
     if history.len() < 2 {
         return Ok(());
     }
     let window = (history.len() / 10).clamp(1, 50);
-    let returns: Vec<(f64, f64)> = history.iter().map(|p| (p.episodes as f64, p.mean_return)).collect();
+    let returns: Vec<(f64, f64)> = history
+        .iter()
+        .map(|p| (p.episodes as f64, p.mean_return))
+        .collect();
     let chart = LineChart {
         title: "meta-training return".into(),
         x_label: "episodes".into(),
         y_label: "mean meta-rollout return".into(),
         series: vec![
-            Series { name: "per update".into(), points: returns.clone(), band: None },
-            Series { name: format!("moving average ({window})"), points: moving_average(&returns, window), band: Some(moving_std_band(&returns, window)) },
+            Series {
+                name: "per update".into(),
+                points: returns.clone(),
+                band: None,
+            },
+            Series {
+                name: format!("moving average ({window})"),
+                points: moving_average(&returns, window),
+                band: Some(moving_std_band(&returns, window)),
+            },
         ],
     };
     write_line_chart_png(&chart, &out_dir.join("training.png"), 1000, 600)?;
     write_line_chart_svg(&chart, &out_dir.join("training.svg"), 1000, 600)?;
-    let collisions: Vec<(f64, f64)> = history.iter().map(|p| (p.episodes as f64, p.collision_rate)).collect();
-    let successes: Vec<(f64, f64)> = history.iter().map(|p| (p.episodes as f64, p.success_rate)).collect();
+    let collisions: Vec<(f64, f64)> = history
+        .iter()
+        .map(|p| (p.episodes as f64, p.collision_rate))
+        .collect();
+    let successes: Vec<(f64, f64)> = history
+        .iter()
+        .map(|p| (p.episodes as f64, p.success_rate))
+        .collect();
     let chart = LineChart {
         title: "collision and success rate".into(),
         x_label: "episodes".into(),
         y_label: "share of episodes".into(),
         series: vec![
-            Series { name: "collision rate".into(), points: moving_average(&collisions, window), band: None },
-            Series { name: "success rate".into(), points: moving_average(&successes, window), band: None },
+            Series {
+                name: "collision rate".into(),
+                points: moving_average(&collisions, window),
+                band: None,
+            },
+            Series {
+                name: "success rate".into(),
+                points: moving_average(&successes, window),
+                band: None,
+            },
         ],
     };
     write_line_chart_png(&chart, &out_dir.join("collision_rate.png"), 1000, 600)?;

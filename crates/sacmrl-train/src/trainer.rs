@@ -94,20 +94,36 @@ impl TaskSupplier for SharedScheduler {
 }
 
 fn report_outcome(scheduler: &Mutex<Scheduler>, m: &MetaRollout) -> Result<(), TrainError> {
-    scheduler.lock().expect("scheduler lock").report(m.task_id, m.meta_return)?;
+    scheduler
+        .lock()
+        .expect("scheduler lock")
+        .report(m.task_id, m.meta_return)?;
     Ok(())
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
-    TrainError::Io { path: path.display().to_string(), message: e.to_string() }
+    TrainError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
 }
 
 /// The checkpoint directory of a run directory (or the directory itself if it is one).
 pub fn checkpoint_dir(path: &Path) -> PathBuf {
-    if path.join("learner.ot").exists() { path.to_path_buf() } else { path.join("checkpoint") }
+    if path.join("learner.ot").exists() {
+        path.to_path_buf()
+    } else {
+        path.join("checkpoint")
+    }
 }
 
-fn write_checkpoint(out_dir: &Path, config: &TrainConfig, learner: &Learner, scheduler: &Mutex<Scheduler>, counters: &Counters) -> Result<PathBuf, TrainError> {
+fn write_checkpoint(
+    out_dir: &Path,
+    config: &TrainConfig,
+    learner: &Learner,
+    scheduler: &Mutex<Scheduler>,
+    counters: &Counters,
+) -> Result<PathBuf, TrainError> {
     let tmp = out_dir.join("checkpoint.tmp");
     let dst = out_dir.join("checkpoint");
     if tmp.exists() {
@@ -119,8 +135,13 @@ fn write_checkpoint(out_dir: &Path, config: &TrainConfig, learner: &Learner, sch
     let state = scheduler.lock().expect("scheduler lock").state();
     let json = serde_json::to_string(&state).map_err(|e| io_err(&tmp, e))?;
     std::fs::write(tmp.join("scheduler.json"), json).map_err(|e| io_err(&tmp, e))?;
-    std::fs::write(tmp.join("trainer.json"), serde_json::to_string_pretty(counters).map_err(|e| io_err(&tmp, e))?).map_err(|e| io_err(&tmp, e))?;
-    std::fs::write(tmp.join("config.toml"), config.to_toml_string()).map_err(|e| io_err(&tmp, e))?;
+    std::fs::write(
+        tmp.join("trainer.json"),
+        serde_json::to_string_pretty(counters).map_err(|e| io_err(&tmp, e))?,
+    )
+    .map_err(|e| io_err(&tmp, e))?;
+    std::fs::write(tmp.join("config.toml"), config.to_toml_string())
+        .map_err(|e| io_err(&tmp, e))?;
     if dst.exists() {
         std::fs::remove_dir_all(&dst).map_err(|e| io_err(&dst, e))?;
     }
@@ -138,7 +159,11 @@ pub fn checkpoint_config(path: &Path) -> Result<TrainConfig, TrainError> {
 
 /// The policy weights of a checkpoint (a checkpoint or run directory, or a `.sacmrlw` file).
 pub fn checkpoint_weights(path: &Path) -> Result<PolicyWeights, TrainError> {
-    let file = if path.is_file() { path.to_path_buf() } else { checkpoint_dir(path).join("policy.sacmrlw") };
+    let file = if path.is_file() {
+        path.to_path_buf()
+    } else {
+        checkpoint_dir(path).join("policy.sacmrlw")
+    };
     Ok(PolicyWeights::read_from(&file)?)
 }
 
@@ -158,7 +183,11 @@ fn batch_progress(batch: &[MetaRollout]) -> (u64, f64, f64) {
             }
         }
     }
-    (episodes, collisions as f64 / agent_eps.max(1) as f64, successes as f64 / episodes.max(1) as f64)
+    (
+        episodes,
+        collisions as f64 / agent_eps.max(1) as f64,
+        successes as f64 / episodes.max(1) as f64,
+    )
 }
 
 const CSV_HEADER: &str = "update,policy_version,episodes,agent_steps,vessel_steps,mean_return,collision_rate,success_rate,alpha,quantile,cvar,policy_loss,value_loss,entropy,approx_kl,clip_fraction,sgmra_loss,gate_loss,grad_norm,vessel_steps_per_sec,stale_dropped,cem_round\n";
@@ -167,22 +196,58 @@ fn csv_row(p: &Progress) -> String {
     let s = &p.stats;
     format!(
         "{},{},{},{},{},{:.5},{:.5},{:.5},{:.4},{:.5},{:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.6},{:.6},{:.5},{:.1},{},{}\n",
-        p.update, p.policy_version, p.episodes, p.agent_steps, p.vessel_steps, p.mean_return, p.collision_rate, p.success_rate,
-        s.alpha, s.quantile, s.cvar, s.policy_loss, s.value_loss, s.entropy, s.approx_kl, s.clip_fraction, s.sgmra_loss,
-        s.gate_loss, s.grad_norm, p.vessel_steps_per_sec, p.stale_dropped, p.cem_round
+        p.update,
+        p.policy_version,
+        p.episodes,
+        p.agent_steps,
+        p.vessel_steps,
+        p.mean_return,
+        p.collision_rate,
+        p.success_rate,
+        s.alpha,
+        s.quantile,
+        s.cvar,
+        s.policy_loss,
+        s.value_loss,
+        s.entropy,
+        s.approx_kl,
+        s.clip_fraction,
+        s.sgmra_loss,
+        s.gate_loss,
+        s.grad_norm,
+        p.vessel_steps_per_sec,
+        p.stale_dropped,
+        p.cem_round
     )
 }
 
 /// Trains `config` into `out_dir` (created). With `resume`, continues from that checkpoint
 /// (whose config must equal `config` apart from `run.updates`).
-pub fn train(config: &TrainConfig, out_dir: &Path, resume: Option<&Path>, sink: &mut dyn ProgressSink) -> Result<TrainOutcome, TrainError> {
+pub fn train(
+    config: &TrainConfig,
+    out_dir: &Path,
+    resume: Option<&Path>,
+    sink: &mut dyn ProgressSink,
+) -> Result<TrainOutcome, TrainError> {
     std::fs::create_dir_all(out_dir).map_err(|e| io_err(out_dir, e))?;
-    std::fs::write(out_dir.join("config.resolved.toml"), config.to_toml_string()).map_err(|e| io_err(out_dir, e))?;
-    let scheduler = Scheduler::new(config.task.clone(), &config.sampler, config.env.clone(), config.seed)?;
+    std::fs::write(
+        out_dir.join("config.resolved.toml"),
+        config.to_toml_string(),
+    )
+    .map_err(|e| io_err(out_dir, e))?;
+    let scheduler = Scheduler::new(
+        config.task.clone(),
+        &config.sampler,
+        config.env.clone(),
+        config.seed,
+    )?;
     let max_vessels = scheduler.max_vessels();
     let scheduler = Arc::new(Mutex::new(scheduler));
     let mut learner = Learner::new(config.model_config(), config.learner.clone(), config.seed)?;
-    let mut counters = Counters { seed: config.seed, ..Counters::default() };
+    let mut counters = Counters {
+        seed: config.seed,
+        ..Counters::default()
+    };
     if let Some(path) = resume {
         let dir = checkpoint_dir(path);
         let saved = checkpoint_config(&dir)?;
@@ -191,19 +256,29 @@ pub fn train(config: &TrainConfig, out_dir: &Path, resume: Option<&Path>, sink: 
         a.run.updates = 0;
         b.run.updates = 0;
         if a != b {
-            return Err(TrainError::Checkpoint { path: dir.display().to_string(), message: "was written with a different config".into() });
+            return Err(TrainError::Checkpoint {
+                path: dir.display().to_string(),
+                message: "was written with a different config".into(),
+            });
         }
         learner.load(&dir)?;
-        let text = std::fs::read_to_string(dir.join("scheduler.json")).map_err(|e| io_err(&dir, e))?;
+        let text =
+            std::fs::read_to_string(dir.join("scheduler.json")).map_err(|e| io_err(&dir, e))?;
         let state: SchedulerState = serde_json::from_str(&text).map_err(|e| io_err(&dir, e))?;
         scheduler.lock().expect("scheduler lock").restore(state)?;
-        let text = std::fs::read_to_string(dir.join("trainer.json")).map_err(|e| io_err(&dir, e))?;
+        let text =
+            std::fs::read_to_string(dir.join("trainer.json")).map_err(|e| io_err(&dir, e))?;
         counters = serde_json::from_str(&text).map_err(|e| io_err(&dir, e))?;
     }
     let csv_path = out_dir.join("training.csv");
-    let mut csv = OpenOptions::new().create(true).append(true).open(&csv_path).map_err(|e| io_err(&csv_path, e))?;
+    let mut csv = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&csv_path)
+        .map_err(|e| io_err(&csv_path, e))?;
     if csv.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        csv.write_all(CSV_HEADER.as_bytes()).map_err(|e| io_err(&csv_path, e))?;
+        csv.write_all(CSV_HEADER.as_bytes())
+            .map_err(|e| io_err(&csv_path, e))?;
     }
 
     let started = Instant::now();
@@ -217,14 +292,25 @@ pub fn train(config: &TrainConfig, out_dir: &Path, resume: Option<&Path>, sink: 
     // The meta-rollout source: lockstep worker or worker threads.
     enum Source {
         Lockstep(Box<RolloutWorker>, SharedScheduler),
-        Threads { rx: Receiver<Result<MetaRollout, TrainError>>, stop: Arc<AtomicBool>, handles: Vec<std::thread::JoinHandle<()>> },
+        Threads {
+            rx: Receiver<Result<MetaRollout, TrainError>>,
+            stop: Arc<AtomicBool>,
+            handles: Vec<std::thread::JoinHandle<()>>,
+        },
     }
     let weights0 = learner.weights()?;
     let policy_slot = Arc::new(RwLock::new(Arc::new(weights0.clone())));
     let policy_version = Arc::new(AtomicU64::new(weights0.policy_version));
     let mut source = if config.run.workers == 0 {
         let mut supplier = SharedScheduler(scheduler.clone());
-        let worker = RolloutWorker::new(config.worker.clone(), config.env.clone(), max_vessels, &weights0, config.seed, &mut supplier)?;
+        let worker = RolloutWorker::new(
+            config.worker.clone(),
+            config.env.clone(),
+            max_vessels,
+            &weights0,
+            config.seed,
+            &mut supplier,
+        )?;
         Source::Lockstep(Box::new(worker), supplier)
     } else {
         let (tx, rx) = sync_channel(config.run.queue_capacity);
@@ -237,12 +323,22 @@ pub fn train(config: &TrainConfig, out_dir: &Path, resume: Option<&Path>, sink: 
             let slot = policy_slot.clone();
             let version = policy_version.clone();
             let cfg = config.clone();
-            let seed = config.seed.wrapping_add(1 + w as u64).wrapping_mul(0x9E37_79B9);
+            let seed = config
+                .seed
+                .wrapping_add(1 + w as u64)
+                .wrapping_mul(0x9E37_79B9);
             handles.push(std::thread::spawn(move || {
                 let run = || -> Result<(), TrainError> {
                     let mut supplier = SharedScheduler(scheduler.clone());
                     let weights = slot.read().expect("policy slot").clone();
-                    let mut worker = RolloutWorker::new(cfg.worker.clone(), cfg.env.clone(), max_vessels, &weights, seed, &mut supplier)?;
+                    let mut worker = RolloutWorker::new(
+                        cfg.worker.clone(),
+                        cfg.env.clone(),
+                        max_vessels,
+                        &weights,
+                        seed,
+                        &mut supplier,
+                    )?;
                     let mut have = weights.policy_version;
                     while !stop.load(Ordering::Relaxed) {
                         let v = version.load(Ordering::Acquire);
@@ -283,8 +379,12 @@ pub fn train(config: &TrainConfig, out_dir: &Path, resume: Option<&Path>, sink: 
                     }
                     Source::Threads { rx, .. } => match rx.recv_timeout(Duration::from_secs(600)) {
                         Ok(m) => vec![m?],
-                        Err(RecvTimeoutError::Timeout) => return Err(TrainError::Worker("no meta-rollout for 600 s".into())),
-                        Err(RecvTimeoutError::Disconnected) => return Err(TrainError::Worker("all workers exited".into())),
+                        Err(RecvTimeoutError::Timeout) => {
+                            return Err(TrainError::Worker("no meta-rollout for 600 s".into()));
+                        }
+                        Err(RecvTimeoutError::Disconnected) => {
+                            return Err(TrainError::Worker("all workers exited".into()));
+                        }
                     },
                 };
                 for m in incoming {
@@ -327,10 +427,15 @@ pub fn train(config: &TrainConfig, out_dir: &Path, resume: Option<&Path>, sink: 
                 cem_round: scheduler.lock().expect("scheduler lock").stats().round,
                 stats,
             };
-            csv.write_all(csv_row(&last).as_bytes()).map_err(|e| io_err(&csv_path, e))?;
+            csv.write_all(csv_row(&last).as_bytes())
+                .map_err(|e| io_err(&csv_path, e))?;
             sink.on_update(&last);
             history.push(last.clone());
-            if counters.updates % config.run.checkpoint_every_updates == 0 || counters.updates == total {
+            if counters
+                .updates
+                .is_multiple_of(config.run.checkpoint_every_updates)
+                || counters.updates == total
+            {
                 checkpoint = write_checkpoint(out_dir, config, &learner, &scheduler, &counters)?;
             }
         }
@@ -348,5 +453,11 @@ pub fn train(config: &TrainConfig, out_dir: &Path, resume: Option<&Path>, sink: 
         checkpoint = write_checkpoint(out_dir, config, &learner, &scheduler, &counters)?;
     }
     crate::figures::training_curves(&history, out_dir)?;
-    Ok(TrainOutcome { out_dir: out_dir.to_path_buf(), checkpoint_dir: checkpoint, final_progress: last, history, seconds: started.elapsed().as_secs_f64() })
+    Ok(TrainOutcome {
+        out_dir: out_dir.to_path_buf(),
+        checkpoint_dir: checkpoint,
+        final_progress: last,
+        history,
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }

@@ -59,12 +59,34 @@ impl sacmrl_rollout::TaskSupplier for Supplier {
     }
 }
 
-fn worker_for(config: &sacmrl_train::TrainConfig) -> Result<(sacmrl_rollout::RolloutWorker, Supplier, sacmrl_learner::learner::Learner)> {
-    let scheduler = sacmrl_scheduler::Scheduler::new(config.task.clone(), &config.sampler, config.env.clone(), config.seed)?;
+fn worker_for(
+    config: &sacmrl_train::TrainConfig,
+) -> Result<(
+    sacmrl_rollout::RolloutWorker,
+    Supplier,
+    sacmrl_learner::learner::Learner,
+)> {
+    let scheduler = sacmrl_scheduler::Scheduler::new(
+        config.task.clone(),
+        &config.sampler,
+        config.env.clone(),
+        config.seed,
+    )?;
     let max_vessels = scheduler.max_vessels();
     let mut supplier = Supplier(scheduler);
-    let learner = sacmrl_learner::learner::Learner::new(config.model_config(), config.learner.clone(), config.seed)?;
-    let worker = sacmrl_rollout::RolloutWorker::new(config.worker.clone(), config.env.clone(), max_vessels, &learner.weights()?, config.seed, &mut supplier)?;
+    let learner = sacmrl_learner::learner::Learner::new(
+        config.model_config(),
+        config.learner.clone(),
+        config.seed,
+    )?;
+    let worker = sacmrl_rollout::RolloutWorker::new(
+        config.worker.clone(),
+        config.env.clone(),
+        max_vessels,
+        &learner.weights()?,
+        config.seed,
+        &mut supplier,
+    )?;
     Ok((worker, supplier, learner))
 }
 
@@ -83,12 +105,20 @@ struct SimBench {
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
-        BenchCommand::Learner { config, repeats, json } => {
+        BenchCommand::Learner {
+            config,
+            repeats,
+            json,
+        } => {
             let config = sacmrl_train::TrainConfig::load(&config)?;
             let (mut worker, mut supplier, mut learner) = worker_for(&config)?;
             let n = config.learner.meta_rollouts_per_update;
@@ -118,11 +148,20 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             if json {
                 println!("{report}");
             } else {
-                println!("learner: {:.0} samples/s ({samples} agent steps, {:.2} s per update, median of {})", samples as f64 / median_s, median_s, secs.len());
+                println!(
+                    "learner: {:.0} samples/s ({samples} agent steps, {:.2} s per update, median of {})",
+                    samples as f64 / median_s,
+                    median_s,
+                    secs.len()
+                );
             }
             Ok(())
         }
-        BenchCommand::Rollout { config, seconds, json } => {
+        BenchCommand::Rollout {
+            config,
+            seconds,
+            json,
+        } => {
             let config = sacmrl_train::TrainConfig::load(&config)?;
             let (mut worker, mut supplier, _) = worker_for(&config)?;
             for _ in 0..20 {
@@ -148,11 +187,22 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             if json {
                 println!("{report}");
             } else {
-                println!("rollout: {:.0} vessel-steps/s, {:.0} agent-steps/s (one worker, {} envs)", vessel_steps as f64 / t, agent_steps as f64 / t, config.worker.n_envs);
+                println!(
+                    "rollout: {:.0} vessel-steps/s, {:.0} agent-steps/s (one worker, {} envs)",
+                    vessel_steps as f64 / t,
+                    agent_steps as f64 / t,
+                    config.worker.n_envs
+                );
             }
             Ok(())
         }
-        BenchCommand::Sim { envs, vessels, seconds, repeats, json } => {
+        BenchCommand::Sim {
+            envs,
+            vessels,
+            seconds,
+            repeats,
+            json,
+        } => {
             let scenario = Arc::new(sacmrl_sim::fixtures::ring_crossing(vessels, 3000.0));
             let config = EnvConfig::default();
             let mut env = BatchEnv::new(config, envs, vessels, scenario.clone())?;
@@ -160,17 +210,20 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let mut out = env.new_output();
             // Pre-drawn random actions so that the RNG is not part of the measurement.
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-            let table: Vec<u8> = (0..envs * vessels * 1024).map(|_| rng.random_range(0..N_ACTIONS as u8)).collect();
+            let table: Vec<u8> = (0..envs * vessels * 1024)
+                .map(|_| rng.random_range(0..N_ACTIONS as u8))
+                .collect();
             let per_step = envs * vessels;
             let mut cursor = 0usize;
             let mut finished = 0u64;
-            let mut step_once = |env: &mut BatchEnv, out: &mut sacmrl_sim::StepOutput| -> Result<()> {
-                let actions = &table[cursor * per_step..(cursor + 1) * per_step];
-                cursor = (cursor + 1) % 1024;
-                env.step(actions, out, Some(&mut source))?;
-                finished += out.finished.len() as u64;
-                Ok(())
-            };
+            let mut step_once =
+                |env: &mut BatchEnv, out: &mut sacmrl_sim::StepOutput| -> Result<()> {
+                    let actions = &table[cursor * per_step..(cursor + 1) * per_step];
+                    cursor = (cursor + 1) % 1024;
+                    env.step(actions, out, Some(&mut source))?;
+                    finished += out.finished.len() as u64;
+                    Ok(())
+                };
             // Warm-up.
             for _ in 0..200 {
                 step_once(&mut env, &mut out)?;

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use sacmrl_sim::episode::{EpisodeRecord, amidships, run_episode};
 use sacmrl_sim::env::VesselStatus;
+use sacmrl_sim::episode::{EpisodeRecord, amidships, run_episode};
 use sacmrl_sim::risk::{ColregsSectors, EncounterClass, Kinematics, classify_encounter, cpa};
 use sacmrl_sim::{Controller, Scenario};
 use serde::Serialize;
@@ -77,7 +77,9 @@ pub fn encounters(record: &EpisodeRecord) -> Vec<EncounterReport> {
             let min_sep = record
                 .frames
                 .iter()
-                .map(|f| (f.vessels[a].x_m - f.vessels[b].x_m).hypot(f.vessels[a].y_m - f.vessels[b].y_m))
+                .map(|f| {
+                    (f.vessels[a].x_m - f.vessels[b].x_m).hypot(f.vessels[a].y_m - f.vessels[b].y_m)
+                })
                 .fold(f64::INFINITY, f64::min);
             reports.push(EncounterReport {
                 a: s.vessels[a].name.clone(),
@@ -95,18 +97,33 @@ pub fn encounters(record: &EpisodeRecord) -> Vec<EncounterReport> {
 
 /// The trajectory as CSV: one row per vessel per frame.
 pub fn trajectory_csv(record: &EpisodeRecord) -> String {
-    let mut csv = String::from("step,t_s,vessel,x_m,y_m,heading_deg,speed_mps,rudder_deg,yaw_rate_deg_per_s,reward,return,status\n");
+    let mut csv = String::from(
+        "step,t_s,vessel,x_m,y_m,heading_deg,speed_mps,rudder_deg,yaw_rate_deg_per_s,reward,return,status\n",
+    );
     for f in &record.frames {
         for (v, view) in f.vessels.iter().enumerate() {
             let status = match view.status {
                 VesselStatus::Active => "active".to_string(),
-                VesselStatus::Done(o) => serde_json::to_value(o).ok().and_then(|j| j.as_str().map(str::to_owned)).unwrap_or_default(),
+                VesselStatus::Done(o) => serde_json::to_value(o)
+                    .ok()
+                    .and_then(|j| j.as_str().map(str::to_owned))
+                    .unwrap_or_default(),
             };
             let _ = writeln!(
                 csv,
                 "{},{:.1},{},{:.3},{:.3},{:.4},{:.3},{:.3},{:.5},{:.6},{:.6},{}",
-                f.step, f.t_s, record.scenario.vessels[v].name, view.x_m, view.y_m, view.heading_deg, view.speed_mps,
-                view.rudder_deg, view.yaw_rate_deg_per_s, view.last_reward, view.episode_return, status
+                f.step,
+                f.t_s,
+                record.scenario.vessels[v].name,
+                view.x_m,
+                view.y_m,
+                view.heading_deg,
+                view.speed_mps,
+                view.rudder_deg,
+                view.yaw_rate_deg_per_s,
+                view.last_reward,
+                view.episode_return,
+                status
             );
         }
     }
@@ -114,9 +131,18 @@ pub fn trajectory_csv(record: &EpisodeRecord) -> String {
 }
 
 /// Writes trajectory.csv, summary.json, path.png and path.svg into `out`.
-pub fn write_outputs(record: &EpisodeRecord, scenario_file: &Path, seed: u64, controller: &str, out: &Path) -> Result<()> {
+pub fn write_outputs(
+    record: &EpisodeRecord,
+    scenario_file: &Path,
+    seed: u64,
+    controller: &str,
+    out: &Path,
+) -> Result<()> {
     files::create_dir(out)?;
-    files::write_atomic(&out.join("trajectory.csv"), trajectory_csv(record).as_bytes())?;
+    files::write_atomic(
+        &out.join("trajectory.csv"),
+        trajectory_csv(record).as_bytes(),
+    )?;
     let summary = SimulateSummary {
         scenario: &record.scenario.name,
         scenario_file: scenario_file.display().to_string(),
@@ -128,10 +154,15 @@ pub fn write_outputs(record: &EpisodeRecord, scenario_file: &Path, seed: u64, co
         vessels: &record.summary.vessels,
         encounters: encounters(record),
     };
-    files::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    files::write_atomic(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
     let d = diagram::path_diagram(record, &format!("{} — {controller}", record.scenario.name));
-    sacmrl_render::write_path_diagram_png(&d, &out.join("path.png"), 1000).context("writing path.png")?;
-    sacmrl_render::write_path_diagram_svg(&d, &out.join("path.svg"), 1000).context("writing path.svg")?;
+    sacmrl_render::write_path_diagram_png(&d, &out.join("path.png"), 1000)
+        .context("writing path.png")?;
+    sacmrl_render::write_path_diagram_svg(&d, &out.join("path.svg"), 1000)
+        .context("writing path.svg")?;
     Ok(())
 }
 
@@ -140,10 +171,18 @@ pub fn run(args: SimulateArgs) -> Result<()> {
     let scenario: Scenario = files::load_scenario(&args.scenario, &env)?;
     let controller = Controller::parse(&args.controller)?;
     if controller == Controller::Policy {
-        bail!("`--controller policy` needs a trained policy: use `sacmrl eval --checkpoint PATH --scenario FILE`");
+        bail!(
+            "`--controller policy` needs a trained policy: use `sacmrl eval --checkpoint PATH --scenario FILE`"
+        );
     }
     let record = run_episode(&env, Arc::new(scenario), Some(controller), &mut amidships)?;
-    write_outputs(&record, &args.scenario, args.seed, controller.name(), &args.out)?;
+    write_outputs(
+        &record,
+        &args.scenario,
+        args.seed,
+        controller.name(),
+        &args.out,
+    )?;
     let s = &record.summary;
     for v in &s.vessels {
         println!(
@@ -152,9 +191,15 @@ pub fn run(args: SimulateArgs) -> Result<()> {
             format!("{:?}", v.outcome),
             v.min_separation_m,
             v.episode_return,
-            v.collided_with.as_ref().map(|w| format!("  (with {w})")).unwrap_or_default()
+            v.collided_with
+                .as_ref()
+                .map(|w| format!("  (with {w})"))
+                .unwrap_or_default()
         );
     }
-    println!("wrote {}/{{trajectory.csv,summary.json,path.png,path.svg}}", args.out.display());
+    println!(
+        "wrote {}/{{trajectory.csv,summary.json,path.png,path.svg}}",
+        args.out.display()
+    );
     Ok(())
 }

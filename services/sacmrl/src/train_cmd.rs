@@ -46,8 +46,11 @@ pub struct EvalArgs {
     #[arg(long, conflicts_with = "controller")]
     pub checkpoint: Option<PathBuf>,
     /// A scripted controller instead of a policy: goal-seeking or keep-course.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "untrained")]
     pub controller: Option<String>,
+    /// The untrained (initial) policy of this training config, as a baseline.
+    #[arg(long, conflicts_with = "checkpoint")]
+    pub untrained: Option<PathBuf>,
     /// One fixed scenario file.
     #[arg(long, conflicts_with = "generator")]
     pub scenario: Option<PathBuf>,
@@ -81,8 +84,12 @@ pub struct EvalArgs {
 fn parse_fixed_z(items: &[String]) -> Result<BTreeMap<String, f64>> {
     let mut map = BTreeMap::new();
     for item in items {
-        let (k, v) = item.split_once('=').with_context(|| format!("--fixed-z `{item}`: expected name=value"))?;
-        let v: f64 = v.parse().with_context(|| format!("--fixed-z `{item}`: `{v}` is not a number"))?;
+        let (k, v) = item
+            .split_once('=')
+            .with_context(|| format!("--fixed-z `{item}`: expected name=value"))?;
+        let v: f64 = v
+            .parse()
+            .with_context(|| format!("--fixed-z `{item}`: `{v}` is not a number"))?;
         map.insert(k.to_string(), v);
     }
     Ok(map)
@@ -99,11 +106,22 @@ fn bar(total: u64) -> ProgressBar {
 }
 
 /// Writes eval.json and the first `diagrams` path diagrams into `out`.
-fn write_eval(out: &Path, report: &EvalReport, records: &[sacmrl_sim::episode::EpisodeRecord], diagrams: usize) -> Result<()> {
+fn write_eval(
+    out: &Path,
+    report: &EvalReport,
+    records: &[sacmrl_sim::episode::EpisodeRecord],
+    diagrams: usize,
+) -> Result<()> {
     files::create_dir(out)?;
-    files::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(report)?.as_bytes())?;
+    files::write_atomic(
+        &out.join("eval.json"),
+        serde_json::to_string_pretty(report)?.as_bytes(),
+    )?;
     for (k, rec) in records.iter().take(diagrams).enumerate() {
-        let d = sacmrl_train::figures::path_diagram(rec, &format!("{} — {}", rec.scenario.name, report.controller));
+        let d = sacmrl_train::figures::path_diagram(
+            rec,
+            &format!("{} — {}", rec.scenario.name, report.controller),
+        );
         sacmrl_render::write_path_diagram_png(&d, &out.join(format!("map-{k:03}.png")), 1000)?;
         sacmrl_render::write_path_diagram_svg(&d, &out.join(format!("map-{k:03}.svg")), 1000)?;
     }
@@ -127,13 +145,17 @@ pub fn print_report(r: &EvalReport) {
 
 pub fn run_train(args: TrainArgs) -> Result<()> {
     let mut config = match (&args.resume, &args.config) {
-        (Some(r), _) => checkpoint_config(r).with_context(|| format!("reading the config of checkpoint `{}`", r.display()))?,
+        (Some(r), _) => checkpoint_config(r)
+            .with_context(|| format!("reading the config of checkpoint `{}`", r.display()))?,
         (None, Some(c)) => TrainConfig::load(c)?,
         (None, None) => bail!("give --config FILE or --resume DIR"),
     };
     if let Some(s) = args.seed {
         if args.resume.is_some() {
-            bail!("--seed cannot change a resumed run (its seed is {})", config.seed);
+            bail!(
+                "--seed cannot change a resumed run (its seed is {})",
+                config.seed
+            );
         }
         config.seed = s;
     }
@@ -168,49 +190,131 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     if args.no_eval {
         return Ok(());
     }
-    let generator = config.eval.generator.clone().unwrap_or_else(|| config.task.generator.clone());
-    let fixed = config.eval.fixed_z.clone().unwrap_or_else(|| config.task.fixed_z.clone());
-    let maps = generate_maps(&generator, &fixed, config.eval.maps, config.eval.seed, &config.env)?;
+    let generator = config
+        .eval
+        .generator
+        .clone()
+        .unwrap_or_else(|| config.task.generator.clone());
+    let fixed = config
+        .eval
+        .fixed_z
+        .clone()
+        .unwrap_or_else(|| config.task.fixed_z.clone());
+    let maps = generate_maps(
+        &generator,
+        &fixed,
+        config.eval.maps,
+        config.eval.seed,
+        &config.env,
+    )?;
     let weights = checkpoint_weights(&outcome.checkpoint_dir)?;
-    let policy = EvalController::Policy { weights: Box::new(weights), comm_range_m: config.worker.comm_range_m, selection: config.eval.action_selection };
+    let policy = EvalController::Policy {
+        weights: Box::new(weights),
+        comm_range_m: config.worker.comm_range_m,
+        selection: config.eval.action_selection,
+    };
     let (report, records) = evaluate(&config.env, &maps, &policy, config.eval.seed)?;
-    let (scripted, _) = evaluate(&config.env, &maps, &EvalController::Scripted(Controller::GoalSeeking), config.eval.seed)?;
-    println!("evaluation on {} unseen `{generator}` maps (seed {}):", maps.len(), config.eval.seed);
+    let (scripted, _) = evaluate(
+        &config.env,
+        &maps,
+        &EvalController::Scripted(Controller::GoalSeeking),
+        config.eval.seed,
+    )?;
+    println!(
+        "evaluation on {} unseen `{generator}` maps (seed {}):",
+        maps.len(),
+        config.eval.seed
+    );
     print_report(&report);
     print_report(&scripted);
     write_eval(&args.out.join("eval"), &report, &records, 3)?;
-    files::write_atomic(&args.out.join("eval").join("eval-goal-seeking.json"), serde_json::to_string_pretty(&scripted)?.as_bytes())?;
+    files::write_atomic(
+        &args.out.join("eval").join("eval-goal-seeking.json"),
+        serde_json::to_string_pretty(&scripted)?.as_bytes(),
+    )?;
     Ok(())
 }
 
 pub fn run_eval(args: EvalArgs) -> Result<()> {
+    let selection = if args.greedy {
+        ActionSelection::Greedy
+    } else {
+        ActionSelection::Sample
+    };
+    if let Some(cfg_path) = &args.untrained {
+        let cfg = TrainConfig::load(cfg_path)?;
+        let learner = sacmrl_learner::learner::Learner::new(
+            cfg.model_config(),
+            cfg.learner.clone(),
+            cfg.seed,
+        )?;
+        let controller = EvalController::Policy {
+            weights: Box::new(learner.weights()?),
+            comm_range_m: cfg.worker.comm_range_m,
+            selection,
+        };
+        return eval_maps(&args, controller, cfg.env.clone());
+    }
     let (controller, env, default_comm) = match (&args.checkpoint, &args.controller) {
         (Some(ck), None) => {
             let weights = checkpoint_weights(ck)?;
-            let cfg = if ck.is_file() { None } else { Some(checkpoint_config(ck)?) };
+            let cfg = if ck.is_file() {
+                None
+            } else {
+                Some(checkpoint_config(ck)?)
+            };
             let env = match (&args.env_config, &cfg) {
                 (Some(p), _) => files::load_env_config(Some(p))?,
                 (None, Some(c)) => c.env.clone(),
                 (None, None) => EnvConfig::default(),
             };
-            let comm = cfg.as_ref().map(|c| c.worker.comm_range_m).unwrap_or(2000.0);
-            let selection = if args.greedy { ActionSelection::Greedy } else { ActionSelection::Sample };
-            (EvalController::Policy { weights: Box::new(weights), comm_range_m: comm, selection }, env, comm)
+            let comm = cfg
+                .as_ref()
+                .map(|c| c.worker.comm_range_m)
+                .unwrap_or(2000.0);
+            let selection = if args.greedy {
+                ActionSelection::Greedy
+            } else {
+                ActionSelection::Sample
+            };
+            (
+                EvalController::Policy {
+                    weights: Box::new(weights),
+                    comm_range_m: comm,
+                    selection,
+                },
+                env,
+                comm,
+            )
         }
         (None, Some(name)) => {
             let c = Controller::parse(name)?;
             if c == Controller::Policy {
                 bail!("`--controller policy` needs --checkpoint");
             }
-            (EvalController::Scripted(c), files::load_env_config(args.env_config.as_deref())?, 2000.0)
+            (
+                EvalController::Scripted(c),
+                files::load_env_config(args.env_config.as_deref())?,
+                2000.0,
+            )
         }
-        (None, None) => bail!("give --checkpoint PATH or --controller NAME"),
+        (None, None) => bail!("give --checkpoint PATH, --controller NAME or --untrained CONFIG"),
         (Some(_), Some(_)) => unreachable!("clap rejects both"),
     };
     let _ = default_comm;
+    eval_maps(&args, controller, env)
+}
+
+fn eval_maps(args: &EvalArgs, controller: EvalController, env: EnvConfig) -> Result<()> {
     let maps: Vec<Arc<Scenario>> = match (&args.scenario, &args.generator) {
         (Some(path), None) => vec![Arc::new(files::load_scenario(path, &env)?)],
-        (None, Some(g)) => generate_maps(g, &parse_fixed_z(&args.fixed_z)?, args.maps, args.seed, &env)?,
+        (None, Some(g)) => generate_maps(
+            g,
+            &parse_fixed_z(&args.fixed_z)?,
+            args.maps,
+            args.seed,
+            &env,
+        )?,
         (None, None) => bail!("give --scenario FILE or --generator NAME"),
         (Some(_), Some(_)) => unreachable!("clap rejects both"),
     };

@@ -43,7 +43,12 @@ pub fn check_z(generator: &dyn ScenarioGenerator, z: &[f64]) -> Result<()> {
     if z.len() != dims.len() {
         return Err(SimError::InvalidZ {
             generator: generator.name().to_string(),
-            message: format!("z has {} entries, expected {} ({})", z.len(), dims.len(), dims.iter().map(|d| d.name).collect::<Vec<_>>().join(", ")),
+            message: format!(
+                "z has {} entries, expected {} ({})",
+                z.len(),
+                dims.len(),
+                dims.iter().map(|d| d.name).collect::<Vec<_>>().join(", ")
+            ),
         });
     }
     for (d, &v) in dims.iter().zip(z) {
