@@ -184,3 +184,18 @@ fn presets_load_and_differ_as_documented() {
         "sacmrl-ts differs from sacmrl only in sampling and objective"
     );
 }
+
+#[test]
+fn worker_threads_deliver_through_the_bounded_channel() {
+    let mut config = TrainConfig::load(&repo_root().join("configs/train.toml")).unwrap();
+    config.run.updates = 3;
+    config.run.workers = 2;
+    config.run.queue_capacity = 2;
+    config.learner.meta_rollouts_per_update = 4;
+    config.worker.n_envs = 2;
+    let out = tempfile::tempdir().unwrap();
+    let outcome = train(&config, out.path(), None, &mut |_: &sacmrl_train::Progress| {}).unwrap();
+    assert_eq!(outcome.final_progress.policy_version, 3);
+    assert!(outcome.final_progress.episodes >= 12);
+    assert!(checkpoint_weights(&outcome.checkpoint_dir).unwrap().policy_version == 3);
+}
