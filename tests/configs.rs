@@ -3,6 +3,7 @@
 
 use sacmrl_sim::{EnvConfig, Scenario};
 use sacmrl_tests::{files_with_extension, repo_root};
+use sacmrl_train::TrainConfig;
 
 #[test]
 fn every_scenario_file_parses_and_validates() {
@@ -53,4 +54,34 @@ fn the_written_out_default_env_config_equals_the_built_in_defaults() {
         EnvConfig::from_toml_str(&text, "default.toml").unwrap(),
         EnvConfig::default()
     );
+}
+
+#[test]
+fn every_training_config_and_preset_parses() {
+    let root = repo_root();
+    let mut files = vec![root.join("configs/train.toml")];
+    files.extend(files_with_extension(&root.join("configs/presets"), "toml"));
+    assert!(files.len() >= 4, "{files:?}");
+    for f in files {
+        TrainConfig::load(&f).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+#[test]
+fn a_wrong_training_config_names_the_bad_key() {
+    let text = "[task]\ngenerator = \"water-area-a\"\n[learner]\nlearning_rate = 0.1\n";
+    let err = TrainConfig::from_toml_str(text, "bad-train.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("bad-train.toml") && err.contains("learning_rate"),
+        "{err}"
+    );
+    let err = TrainConfig::from_toml_str(
+        "[task]\ngenerator = \"nowhere\"\n[run]\nupdates = 0\n",
+        "x.toml",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("run.updates"), "{err}");
 }

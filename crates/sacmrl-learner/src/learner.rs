@@ -132,6 +132,11 @@ pub struct LearnerConfig {
     /// Default `cpu`.
     #[serde(default = "default_device")]
     pub device: DeviceChoice,
+    /// libtorch intra-op threads; 0 keeps libtorch's default (one per core). Several training
+    /// processes on one machine should use 1 each: oversubscribed threads made two concurrent
+    /// runs on 2 cores about 5× slower here. Default 0.
+    #[serde(default)]
+    pub torch_threads: usize,
 }
 
 fn default_lr() -> f64 {
@@ -354,6 +359,9 @@ struct ChunkTensors {
 impl Learner {
     pub fn new(model: ModelConfig, config: LearnerConfig, seed: u64) -> Result<Self, LearnerError> {
         config.validate()?;
+        if config.torch_threads > 0 {
+            tch::set_num_threads(config.torch_threads as i32);
+        }
         tch::manual_seed(seed as i64);
         let device = config.device.device();
         let vs = nn::VarStore::new(device);

@@ -9,13 +9,15 @@ use sacmrl_sim::{BatchEnv, EnvConfig, FixedScenario, fixtures::ring_crossing};
 
 fn main() {
     let scenario = Arc::new(ring_crossing(3, 3000.0));
-    let mut env = BatchEnv::new(EnvConfig::default(), 64, 3, scenario.clone()).expect("valid bench scenario");
+    let mut env =
+        BatchEnv::new(EnvConfig::default(), 64, 3, scenario.clone()).expect("valid bench scenario");
     let mut source = FixedScenario(scenario);
     let mut out = env.new_output();
     let mut finished = 0;
     for step in 0..2000usize {
         let actions: Vec<u8> = (0..192).map(|i| ((i * 7 + step * 3) % 5) as u8).collect();
-        env.step(&actions, &mut out, Some(&mut source)).expect("valid actions");
+        env.step(&actions, &mut out, Some(&mut source))
+            .expect("valid actions");
         finished += out.finished.len();
     }
     println!("{} vessel-steps, {finished} episodes finished", 2000 * 192);

@@ -84,7 +84,9 @@ struct Counters {
     stale_dropped: u64,
 }
 
-struct SharedScheduler(Arc<Mutex<Scheduler>>);
+/// The scheduler role shared by the workers of one process: leases never expire in process.
+#[derive(Debug, Clone)]
+pub struct SharedScheduler(pub Arc<Mutex<Scheduler>>);
 
 impl TaskSupplier for SharedScheduler {
     fn next_task(&mut self) -> Result<TaskSpec, RolloutError> {

@@ -194,8 +194,19 @@ fn worker_threads_deliver_through_the_bounded_channel() {
     config.learner.meta_rollouts_per_update = 4;
     config.worker.n_envs = 2;
     let out = tempfile::tempdir().unwrap();
-    let outcome = train(&config, out.path(), None, &mut |_: &sacmrl_train::Progress| {}).unwrap();
+    let outcome = train(
+        &config,
+        out.path(),
+        None,
+        &mut |_: &sacmrl_train::Progress| {},
+    )
+    .unwrap();
     assert_eq!(outcome.final_progress.policy_version, 3);
     assert!(outcome.final_progress.episodes >= 12);
-    assert!(checkpoint_weights(&outcome.checkpoint_dir).unwrap().policy_version == 3);
+    assert!(
+        checkpoint_weights(&outcome.checkpoint_dir)
+            .unwrap()
+            .policy_version
+            == 3
+    );
 }

@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::Subcommand;
 use rand::{Rng, SeedableRng};
 use sacmrl_sim::{BatchEnv, EnvConfig, FixedScenario, N_ACTIONS};
+use sacmrl_train::trainer::SharedScheduler;
 use serde::Serialize;
 
 #[derive(Debug, Subcommand)]
@@ -51,19 +52,11 @@ pub enum BenchCommand {
     },
 }
 
-struct Supplier(sacmrl_scheduler::Scheduler);
-
-impl sacmrl_rollout::TaskSupplier for Supplier {
-    fn next_task(&mut self) -> Result<sacmrl_scheduler::TaskSpec, sacmrl_rollout::RolloutError> {
-        Ok(self.0.lease(u64::MAX)?)
-    }
-}
-
 fn worker_for(
     config: &sacmrl_train::TrainConfig,
 ) -> Result<(
     sacmrl_rollout::RolloutWorker,
-    Supplier,
+    SharedScheduler,
     sacmrl_learner::learner::Learner,
 )> {
     let scheduler = sacmrl_scheduler::Scheduler::new(
@@ -73,7 +66,7 @@ fn worker_for(
         config.seed,
     )?;
     let max_vessels = scheduler.max_vessels();
-    let mut supplier = Supplier(scheduler);
+    let mut supplier = SharedScheduler(std::sync::Arc::new(std::sync::Mutex::new(scheduler)));
     let learner = sacmrl_learner::learner::Learner::new(
         config.model_config(),
         config.learner.clone(),
