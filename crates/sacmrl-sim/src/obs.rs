@@ -89,7 +89,7 @@ pub(crate) struct TopK {
 }
 
 impl TopK {
-    #[inline]
+    #[inline(always)]
     pub(crate) fn new(k: usize) -> Self {
         Self {
             keys: [0.0; 16],
@@ -99,7 +99,7 @@ impl TopK {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn push(&mut self, key: f64, item: u32) {
         if self.k == 0 || (self.len == self.k && key >= self.keys[self.len - 1]) {
             return;

@@ -26,7 +26,6 @@ use sacmrl_infer::PolicyWeights;
 use sacmrl_learner::learner::{Learner, UpdateStats};
 use sacmrl_rollout::{MetaRollout, RolloutError, RolloutWorker, TaskSupplier};
 use sacmrl_scheduler::{Scheduler, SchedulerState, TaskSpec};
-use sacmrl_sim::Outcome;
 
 use crate::{TrainConfig, TrainError};
 
@@ -179,7 +178,7 @@ fn batch_progress(batch: &[MetaRollout]) -> (u64, f64, f64) {
             }
             for v in ep.vessels.iter().filter(|v| v.is_agent) {
                 agent_eps += 1;
-                if v.outcome.is_collision() || v.outcome == Outcome::VesselCollision {
+                if v.outcome.is_collision() {
                     collisions += 1;
                 }
             }
