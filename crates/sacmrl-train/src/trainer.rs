@@ -230,6 +230,13 @@ pub fn train(
     resume: Option<&Path>,
     sink: &mut dyn ProgressSink,
 ) -> Result<TrainOutcome, TrainError> {
+    if resume.is_none() && out_dir.join("training.csv").exists() {
+        return Err(TrainError::Io {
+            path: out_dir.display().to_string(),
+            message: "already holds a run: resume it (--resume) or choose another output directory"
+                .into(),
+        });
+    }
     std::fs::create_dir_all(out_dir).map_err(|e| io_err(out_dir, e))?;
     std::fs::write(
         out_dir.join("config.resolved.toml"),

@@ -143,6 +143,16 @@ fn resume_continues_from_the_checkpoint() {
     .unwrap_err()
     .to_string();
     assert!(err.contains("different config"), "{err}");
+    // Training into a directory that already holds a run, without resuming, is refused.
+    let err = train(
+        &config,
+        out.path(),
+        None,
+        &mut |_: &sacmrl_train::Progress| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("already holds a run"), "{err}");
 }
 
 #[test]
