@@ -82,17 +82,23 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
     }
 }
 
+/// The name of the group an obstacle belongs to: `west breakwater 3` → `west breakwater`,
+/// `bank 2.1` → `bank 2`.
+fn obstacle_group_label(name: &str) -> String {
+    let trimmed = name.trim_end_matches(|c: char| c.is_ascii_digit());
+    let trimmed = trimmed.strip_suffix('.').unwrap_or(trimmed);
+    trimmed.trim_end().to_string()
+}
+
 /// Obstacles drawn as circles; a breakwater written as a row of circles named `west breakwater 1`,
-/// `west breakwater 2`, ... is labelled once, by its name without the number.
+/// `west breakwater 2`, ... is labelled once, by its group name.
 fn obstacle_circles(obstacles: &[sacmrl_sim::scenario::Obstacle]) -> Vec<ObstacleCircle> {
     let mut seen = std::collections::BTreeSet::new();
     obstacles
         .iter()
         .map(|o| {
             let label = o.name.as_ref().and_then(|n| {
-                let base = n
-                    .trim_end_matches(|c: char| c.is_ascii_digit() || c == ' ')
-                    .to_string();
+                let base = obstacle_group_label(n);
                 seen.insert(base.clone()).then_some(base)
             });
             ObstacleCircle {
@@ -170,4 +176,16 @@ pub fn training_curves(
     write_line_chart_png(&chart, &out_dir.join("collision_rate.png"), 1000, 600)?;
     write_line_chart_svg(&chart, &out_dir.join("collision_rate.svg"), 1000, 600)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::obstacle_group_label;
+
+    #[test]
+    fn obstacle_groups_drop_their_numbering() {
+        assert_eq!(obstacle_group_label("west breakwater 3"), "west breakwater");
+        assert_eq!(obstacle_group_label("bank 2.11"), "bank 2");
+        assert_eq!(obstacle_group_label("rock"), "rock");
+    }
 }
