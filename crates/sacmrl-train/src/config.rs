@@ -299,6 +299,25 @@ impl TrainConfig {
         self.model.model_config(self.env.obs_dim())
     }
 
+    /// The scheduler role of this config.
+    pub fn build_scheduler(&self) -> Result<sacmrl_scheduler::Scheduler, TrainError> {
+        Ok(sacmrl_scheduler::Scheduler::new(
+            self.task.clone(),
+            &self.sampler,
+            self.env.clone(),
+            self.seed,
+        )?)
+    }
+
+    /// A fresh learner (the untrained policy) of this config.
+    pub fn build_learner(&self) -> Result<sacmrl_learner::learner::Learner, TrainError> {
+        Ok(sacmrl_learner::learner::Learner::new(
+            self.model_config(),
+            self.learner.clone(),
+            self.seed,
+        )?)
+    }
+
     /// The resolved config as TOML (written next to runs and checkpoints).
     pub fn to_toml_string(&self) -> String {
         toml::to_string_pretty(self).expect("a train config always serialises")

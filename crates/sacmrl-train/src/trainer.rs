@@ -243,15 +243,10 @@ pub fn train(
         config.to_toml_string(),
     )
     .map_err(|e| io_err(out_dir, e))?;
-    let scheduler = Scheduler::new(
-        config.task.clone(),
-        &config.sampler,
-        config.env.clone(),
-        config.seed,
-    )?;
+    let scheduler = config.build_scheduler()?;
     let max_vessels = scheduler.max_vessels();
     let scheduler = Arc::new(Mutex::new(scheduler));
-    let mut learner = Learner::new(config.model_config(), config.learner.clone(), config.seed)?;
+    let mut learner = config.build_learner()?;
     let mut counters = Counters {
         seed: config.seed,
         ..Counters::default()

@@ -59,19 +59,10 @@ fn worker_for(
     SharedScheduler,
     sacmrl_learner::learner::Learner,
 )> {
-    let scheduler = sacmrl_scheduler::Scheduler::new(
-        config.task.clone(),
-        &config.sampler,
-        config.env.clone(),
-        config.seed,
-    )?;
+    let scheduler = config.build_scheduler()?;
     let max_vessels = scheduler.max_vessels();
     let mut supplier = SharedScheduler(std::sync::Arc::new(std::sync::Mutex::new(scheduler)));
-    let learner = sacmrl_learner::learner::Learner::new(
-        config.model_config(),
-        config.learner.clone(),
-        config.seed,
-    )?;
+    let learner = config.build_learner()?;
     let worker = sacmrl_rollout::RolloutWorker::new(
         config.worker.clone(),
         config.env.clone(),
