@@ -243,11 +243,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     };
     if let Some(cfg_path) = &args.untrained {
         let cfg = TrainConfig::load(cfg_path)?;
-        let learner = sacmrl_learner::learner::Learner::new(
-            cfg.model_config(),
-            cfg.learner.clone(),
-            cfg.seed,
-        )?;
+        let learner = cfg.build_learner()?;
         let controller = EvalController::Policy {
             weights: Box::new(learner.weights()?),
             comm_range_m: cfg.worker.comm_range_m,
