@@ -405,8 +405,6 @@ impl BatchEnv {
                 self.min_separation_m[j] = self.min_separation_m[j].min(d);
             }
         }
-        // Mark vessels whose scenario controller was replaced as agents only if they were
-        // policy vessels: the caller replaces controllers through the scenario itself.
         self.scenario[e] = Some(scenario);
         Ok(())
     }

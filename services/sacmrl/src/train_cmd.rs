@@ -251,7 +251,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         };
         return eval_maps(&args, controller, cfg.env.clone());
     }
-    let (controller, env, default_comm) = match (&args.checkpoint, &args.controller) {
+    let (controller, env) = match (&args.checkpoint, &args.controller) {
         (Some(ck), None) => {
             let weights = checkpoint_weights(ck)?;
             let cfg = if ck.is_file() {
@@ -264,15 +264,11 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 (None, Some(c)) => c.env.clone(),
                 (None, None) => EnvConfig::default(),
             };
+            // A bare weights file carries no worker config: use the documented default range.
             let comm = cfg
                 .as_ref()
                 .map(|c| c.worker.comm_range_m)
-                .unwrap_or(2000.0);
-            let selection = if args.greedy {
-                ActionSelection::Greedy
-            } else {
-                ActionSelection::Sample
-            };
+                .unwrap_or_else(|| sacmrl_rollout::WorkerConfig::default().comm_range_m);
             (
                 EvalController::Policy {
                     weights: Box::new(weights),
@@ -280,7 +276,6 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                     selection,
                 },
                 env,
-                comm,
             )
         }
         (None, Some(name)) => {
@@ -291,13 +286,11 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
             (
                 EvalController::Scripted(c),
                 files::load_env_config(args.env_config.as_deref())?,
-                2000.0,
             )
         }
         (None, None) => bail!("give --checkpoint PATH, --controller NAME or --untrained CONFIG"),
         (Some(_), Some(_)) => unreachable!("clap rejects both"),
     };
-    let _ = default_comm;
     eval_maps(&args, controller, env)
 }
 
