@@ -41,6 +41,9 @@ pub enum RolloutError {
     Scheduler(#[from] SchedulerError),
     #[error("policy obs_dim {policy} does not match the environment's {env}")]
     ObsDim { policy: usize, env: usize },
+    /// The task supplier cannot supply (a remote scheduler is gone, the worker shuts down).
+    #[error("task supplier: {0}")]
+    Supplier(String),
     #[error("worker config field `{field}`: {message}")]
     Config {
         field: &'static str,

@@ -82,6 +82,10 @@ pub struct SchedulerState {
     leases: Vec<Lease>,
     pub completed: u64,
     pub expired: u64,
+    #[serde(default)]
+    pub issued: u64,
+    #[serde(default)]
+    pub abandoned: u64,
 }
 
 /// Counters for status and metrics.
@@ -94,6 +98,7 @@ pub struct SchedulerStats {
     pub issued: u64,
     pub completed: u64,
     pub expired: u64,
+    pub abandoned: u64,
 }
 
 /// The scheduler role.
@@ -109,6 +114,7 @@ pub struct Scheduler {
     issued: u64,
     completed: u64,
     expired: u64,
+    abandoned: u64,
 }
 
 impl std::fmt::Debug for Scheduler {
@@ -194,6 +200,7 @@ impl Scheduler {
             issued: 0,
             completed: 0,
             expired: 0,
+            abandoned: 0,
         })
     }
 
@@ -243,6 +250,57 @@ impl Scheduler {
         );
         self.issued += 1;
         Ok(spec)
+    }
+
+    /// The next task for a caller at `now_ms`: a lease whose deadline passed (re-issued: same
+    /// task id, scenario and weight; counted as expired) if there is one, else a new draw.
+    /// Either way leased until `deadline_ms`.
+    pub fn lease_next(
+        &mut self,
+        now_ms: u64,
+        deadline_ms: u64,
+    ) -> Result<TaskSpec, SchedulerError> {
+        let expired = self
+            .leases
+            .values()
+            .filter(|l| l.deadline_ms <= now_ms)
+            .min_by_key(|l| (l.deadline_ms, l.task_id))
+            .map(|l| l.task_id);
+        let Some(id) = expired else {
+            return self.lease(deadline_ms);
+        };
+        let task = self
+            .sampler
+            .outstanding_task(TaskId(id))
+            .ok_or(SchedulerError::NotLeased { task_id: id })?;
+        let spec = self.spec(&task)?;
+        self.leases.insert(
+            id,
+            Lease {
+                task_id: id,
+                deadline_ms,
+            },
+        );
+        self.expired += 1;
+        Ok(spec)
+    }
+
+    /// Gives a lease back before its deadline: the task is re-issued by the next
+    /// [`Scheduler::lease_next`]. Returns whether the task was leased.
+    pub fn abandon(&mut self, task_id: u64) -> bool {
+        match self.leases.get_mut(&task_id) {
+            Some(l) => {
+                l.deadline_ms = 0;
+                self.abandoned += 1;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Whether `task_id` is leased now (issued and not yet reported).
+    pub fn is_leased(&self, task_id: u64) -> bool {
+        self.leases.contains_key(&task_id)
     }
 
     /// Takes the outcome (meta-rollout return) of a leased task, once.
@@ -303,6 +361,7 @@ impl Scheduler {
             issued: self.issued,
             completed: self.completed,
             expired: self.expired,
+            abandoned: self.abandoned,
         }
     }
 
@@ -312,6 +371,8 @@ impl Scheduler {
             leases: self.leases.values().cloned().collect(),
             completed: self.completed,
             expired: self.expired,
+            issued: self.issued,
+            abandoned: self.abandoned,
         }
     }
 
@@ -321,6 +382,8 @@ impl Scheduler {
         self.leases = state.leases.into_iter().map(|l| (l.task_id, l)).collect();
         self.completed = state.completed;
         self.expired = state.expired;
+        self.issued = state.issued;
+        self.abandoned = state.abandoned;
         Ok(())
     }
 }
@@ -396,6 +459,35 @@ mod tests {
     }
 
     #[test]
+    fn lease_next_hands_out_expired_and_abandoned_leases_first() {
+        let mut s = scheduler("uniform", &[]);
+        let a = s.lease_next(0, 100).unwrap();
+        let b = s.lease_next(0, 1000).unwrap();
+        assert_ne!(a.task_id, b.task_id);
+        // At 50 nothing has expired: a new draw.
+        let c = s.lease_next(50, 1000).unwrap();
+        assert!(c.task_id != a.task_id && c.task_id != b.task_id);
+        // At 200 `a` has expired: it comes back with the same scenario.
+        let again = s.lease_next(200, 1000).unwrap();
+        assert_eq!(again.task_id, a.task_id);
+        assert_eq!(again.scenario, a.scenario);
+        assert_eq!(s.stats().expired, 1);
+        // An abandoned lease is re-issued at once.
+        assert!(s.abandon(b.task_id));
+        assert!(!s.abandon(999_999));
+        let b2 = s.lease_next(200, 1000).unwrap();
+        assert_eq!(b2.task_id, b.task_id);
+        assert_eq!(s.stats().abandoned, 1);
+        assert!(s.is_leased(b.task_id));
+        s.report(b.task_id, 1.0).unwrap();
+        assert!(!s.is_leased(b.task_id));
+        assert!(
+            s.report(b.task_id, 1.0).is_err(),
+            "a second report is refused"
+        );
+    }
+
+    #[test]
     fn state_round_trip_continues_identically() {
         let mut s = scheduler("cem", &[]);
         for i in 0..12 {
@@ -408,5 +500,6 @@ mod tests {
         let (x, y) = (s.lease(0).unwrap(), restored.lease(0).unwrap());
         assert_eq!(x, y);
         assert_eq!(s.stats().round, restored.stats().round);
+        assert_eq!(s.stats().issued, restored.stats().issued);
     }
 }

@@ -1,6 +1,5 @@
-//! The batched multi-vessel environment: many episodes stepped per call, laid out as a struct of
-//! arrays (one `Vec` per state variable over all vessel slots of all episodes), with automatic
-//! reset through a [`ScenarioSource`].
+//! The batched multi-vessel environment: many episodes stepped per call, with automatic reset
+//! through a [`ScenarioSource`].
 //!
 //! Each of the `n_envs` episodes has `max_vessels` slots; slot `e * max_vessels + v` holds vessel
 //! `v` of episode `e`. A step, per episode: scripted controllers choose their rudder, policy
@@ -9,6 +8,18 @@
 //! positions, so nothing tunnels), goals, area bounds, rewards and the step limit are applied,
 //! and observations of the new state are written. An episode ends when all its policy vessels
 //! are done (or, with none, all vessels), or at the step limit.
+//!
+//! Layout and order, chosen for speed (the results are those of stepping each episode on its
+//! own, bit for bit):
+//! - One array of slots over all episodes, each slot holding its vessel's whole state, so an
+//!   episode's vessels are one contiguous sub-slice (no per-variable bounds checks or pointer
+//!   set-up per episode); per-episode data (area, obstacles, counters) in small arrays.
+//! - A step runs in phases over all episodes: controls and dynamics of every moving vessel
+//!   first (in pairs through `vessel::integrate_pair`, vessels whose rudder reaches its command
+//!   within the step grouped together), then collisions, rewards, statuses and resets episode by
+//!   episode, then the observations of every slot in one pass. Vessels of different episodes
+//!   never interact, so only the order of independent work changes.
+//! - Observations are computed only for slots with an acting policy vessel; others are zero.
 
 use std::sync::Arc;
 
@@ -22,7 +33,7 @@ use crate::reward::{RewardInputs, StepEvent, step_reward};
 use crate::risk::cpa_relative;
 use crate::scenario::{Controller, Scenario, WaterArea};
 use crate::units::{bearing_rad, deg_to_rad, fast_atan2, rad_to_deg, wrap_pi};
-use crate::vessel::{Dynamics, VesselState, integrate};
+use crate::vessel::{Dynamics, VesselState, integrate, integrate_pair};
 
 /// The paper's action set (§3.2.2): rudder commands in degrees, negative = port.
 pub const RUDDER_ACTIONS_DEG: [f64; 5] = [-35.0, -15.0, 0.0, 15.0, 35.0];
@@ -143,6 +154,138 @@ pub struct VesselView {
     pub episode_return: f64,
 }
 
+/// Everything the environment keeps about one vessel slot, stored together (one array of slots
+/// over all episodes) so that a step reaches a vessel's whole state through one index.
+#[derive(Debug, Clone)]
+struct Slot {
+    /// Position, heading (with its sine and cosine), yaw rate and rudder angle.
+    state: VesselState,
+    speed_mps: f64,
+    dynamics: Dynamics,
+    goal_x_m: f64,
+    goal_y_m: f64,
+    goal_radius_m: f64,
+    /// Distance to the goal at the end of the last step.
+    goal_distance_m: f64,
+    length_m: f64,
+    beam_m: f64,
+    obstacle_clearance_m: f64,
+    pd_gains: (f64, f64),
+    controller: Controller,
+    is_agent: bool,
+    present: bool,
+    status: VesselStatus,
+    collided_with: Option<u32>,
+    last_reward: f64,
+    episode_return: f64,
+    min_separation_m: f64,
+    path_length_m: f64,
+    steps_active: u32,
+    // Scratch of the current step: the position before it, what happened, the near-miss sum.
+    x0: f64,
+    y0: f64,
+    event: StepEvent,
+    near_miss: f64,
+    /// The rudder command of the current step.
+    command_rad: f64,
+}
+
+impl Slot {
+    /// An empty slot (no vessel).
+    fn empty() -> Self {
+        Self {
+            state: VesselState {
+                x_m: 0.0,
+                y_m: 0.0,
+                heading_rad: 0.0,
+                sin_psi: 0.0,
+                cos_psi: 1.0,
+                yaw_rate_rad_per_s: 0.0,
+                rudder_rad: 0.0,
+            },
+            speed_mps: 0.0,
+            dynamics: Dynamics {
+                gain_per_s: 0.0,
+                inv_time_constant_per_s: 1.0,
+                n3_s2: 0.0,
+                max_rudder_rad: 0.0,
+                rudder_rate_rad_per_s: 0.0,
+                max_yaw_rate_rad_per_s: 0.0,
+            },
+            goal_x_m: 0.0,
+            goal_y_m: 0.0,
+            goal_radius_m: 0.0,
+            goal_distance_m: 0.0,
+            length_m: 0.0,
+            beam_m: 0.0,
+            obstacle_clearance_m: 0.0,
+            pd_gains: (0.0, 0.0),
+            controller: Controller::KeepCourse,
+            is_agent: false,
+            present: false,
+            status: VesselStatus::Done(Outcome::Timeout),
+            collided_with: None,
+            last_reward: 0.0,
+            episode_return: 0.0,
+            min_separation_m: f64::INFINITY,
+            path_length_m: 0.0,
+            steps_active: 0,
+            x0: 0.0,
+            y0: 0.0,
+            event: StepEvent::None,
+            near_miss: 0.0,
+            command_rad: 0.0,
+        }
+    }
+
+    #[inline(always)]
+    fn active(&self) -> bool {
+        self.status == VesselStatus::Active
+    }
+}
+
+/// The switches of [`DoneVessels`] as flags, read once per step.
+#[derive(Debug, Clone, Copy)]
+struct DoneRules {
+    /// Done vessels are still seen and collided with (not `remove`).
+    interact: bool,
+    /// Done vessels keep moving (`keep-course`).
+    move_on: bool,
+    /// Done vessels stop turning (`hold`).
+    hold: bool,
+}
+
+impl DoneRules {
+    fn new(d: DoneVessels) -> Self {
+        Self {
+            interact: d != DoneVessels::Remove,
+            move_on: d == DoneVessels::KeepCourse,
+            hold: d == DoneVessels::Hold,
+        }
+    }
+}
+
+/// Per-episode constants of the observation, computed at reset: the area's centre and the
+/// reciprocals of its half extents.
+#[derive(Debug, Clone, Copy)]
+struct ObsGeom {
+    cx: f64,
+    cy: f64,
+    inv_hw: f64,
+    inv_hh: f64,
+}
+
+impl ObsGeom {
+    fn new(area: &WaterArea) -> Self {
+        Self {
+            cx: 0.5 * (area.x_min_m + area.x_max_m),
+            cy: 0.5 * (area.y_min_m + area.y_max_m),
+            inv_hw: 2.0 / area.width_m(),
+            inv_hh: 2.0 / area.height_m(),
+        }
+    }
+}
+
 /// The batched environment.
 #[derive(Debug)]
 pub struct BatchEnv {
@@ -150,43 +293,16 @@ pub struct BatchEnv {
     n_envs: usize,
     max_vessels: usize,
     obs_dim: usize,
-    // Per slot (n_envs * max_vessels), struct of arrays.
-    x_m: Vec<f64>,
-    y_m: Vec<f64>,
-    heading_rad: Vec<f64>,
-    sin_psi: Vec<f64>,
-    cos_psi: Vec<f64>,
-    yaw_rate: Vec<f64>,
-    rudder: Vec<f64>,
-    speed_mps: Vec<f64>,
-    goal_x_m: Vec<f64>,
-    goal_y_m: Vec<f64>,
-    goal_radius_m: Vec<f64>,
-    goal_distance_m: Vec<f64>,
-    dynamics: Vec<Dynamics>,
-    length_m: Vec<f64>,
-    beam_m: Vec<f64>,
-    obstacle_clearance_m: Vec<f64>,
-    pd_gains: Vec<(f64, f64)>,
-    controller: Vec<Controller>,
-    is_agent: Vec<bool>,
-    present: Vec<bool>,
-    status: Vec<VesselStatus>,
-    collided_with: Vec<Option<u32>>,
-    last_reward: Vec<f64>,
-    episode_return: Vec<f64>,
-    min_separation_m: Vec<f64>,
-    path_length_m: Vec<f64>,
-    steps_active: Vec<u32>,
-    // Scratch per slot.
-    x0: Vec<f64>,
-    y0: Vec<f64>,
-    event: Vec<StepEvent>,
-    near_miss: Vec<f64>,
+    /// Per slot (n_envs * max_vessels).
+    slots: Vec<Slot>,
+    /// Scratch: the slots that move in the current step, in order.
+    moving: Vec<u32>,
+    moving_split: Vec<u32>,
     // Per episode.
     scenario: Vec<Option<Arc<Scenario>>>,
     n_vessels: Vec<usize>,
     area: Vec<WaterArea>,
+    geom: Vec<ObsGeom>,
     obstacles: Vec<Vec<[f64; 3]>>,
     step_count: Vec<u32>,
     max_steps: Vec<u32>,
@@ -229,14 +345,6 @@ impl BatchEnv {
         }
         let n = n_envs * max_vessels;
         let obs_dim = obs_dim(&config.observation);
-        let zero_dyn = Dynamics {
-            gain_per_s: 0.0,
-            inv_time_constant_per_s: 1.0,
-            n3_s2: 0.0,
-            max_rudder_rad: 0.0,
-            rudder_rate_rad_per_s: 0.0,
-            max_yaw_rate_rad_per_s: 0.0,
-        };
         let empty_area = WaterArea {
             x_min_m: 0.0,
             x_max_m: 1.0,
@@ -248,40 +356,13 @@ impl BatchEnv {
             n_envs,
             max_vessels,
             obs_dim,
-            x_m: vec![0.0; n],
-            y_m: vec![0.0; n],
-            heading_rad: vec![0.0; n],
-            sin_psi: vec![0.0; n],
-            cos_psi: vec![1.0; n],
-            yaw_rate: vec![0.0; n],
-            rudder: vec![0.0; n],
-            speed_mps: vec![0.0; n],
-            goal_x_m: vec![0.0; n],
-            goal_y_m: vec![0.0; n],
-            goal_radius_m: vec![0.0; n],
-            goal_distance_m: vec![0.0; n],
-            dynamics: vec![zero_dyn; n],
-            length_m: vec![0.0; n],
-            beam_m: vec![0.0; n],
-            obstacle_clearance_m: vec![0.0; n],
-            pd_gains: vec![(0.0, 0.0); n],
-            controller: vec![Controller::KeepCourse; n],
-            is_agent: vec![false; n],
-            present: vec![false; n],
-            status: vec![VesselStatus::Done(Outcome::Timeout); n],
-            collided_with: vec![None; n],
-            last_reward: vec![0.0; n],
-            episode_return: vec![0.0; n],
-            min_separation_m: vec![f64::INFINITY; n],
-            path_length_m: vec![0.0; n],
-            steps_active: vec![0; n],
-            x0: vec![0.0; n],
-            y0: vec![0.0; n],
-            event: vec![StepEvent::None; n],
-            near_miss: vec![0.0; n],
+            slots: vec![Slot::empty(); n],
+            moving: Vec::with_capacity(n),
+            moving_split: Vec::with_capacity(n),
             scenario: vec![None; n_envs],
             n_vessels: vec![0; n_envs],
             area: vec![empty_area; n_envs],
+            geom: vec![ObsGeom::new(&empty_area); n_envs],
             obstacles: vec![Vec::new(); n_envs],
             step_count: vec![0; n_envs],
             max_steps: vec![0; n_envs],
@@ -329,11 +410,10 @@ impl BatchEnv {
             });
         }
         let base = e * self.max_vessels;
-        for v in 0..self.max_vessels {
-            let i = base + v;
-            self.present[i] = false;
-            self.is_agent[i] = false;
-            self.status[i] = VesselStatus::Done(Outcome::Timeout);
+        for slot in &mut self.slots[base..base + self.max_vessels] {
+            slot.present = false;
+            slot.is_agent = false;
+            slot.status = VesselStatus::Done(Outcome::Timeout);
         }
         for (v, spec) in scenario.vessels.iter().enumerate() {
             let t = self.config.vessel_type(&spec.vessel_type).ok_or_else(|| {
@@ -349,42 +429,38 @@ impl BatchEnv {
                         .join(", "),
                 }
             })?;
-            let i = base + v;
-            let s = VesselState::new(spec.x_m, spec.y_m, wrap_pi(deg_to_rad(spec.heading_deg)));
-            self.x_m[i] = s.x_m;
-            self.y_m[i] = s.y_m;
-            self.heading_rad[i] = s.heading_rad;
-            self.sin_psi[i] = s.sin_psi;
-            self.cos_psi[i] = s.cos_psi;
-            self.yaw_rate[i] = 0.0;
-            self.rudder[i] = 0.0;
-            self.speed_mps[i] = spec.speed_mps.unwrap_or(t.service_speed_mps);
-            self.goal_x_m[i] = spec.goal_x_m;
-            self.goal_y_m[i] = spec.goal_y_m;
-            self.goal_radius_m[i] = spec.goal_radius_m;
-            self.goal_distance_m[i] = norm(spec.goal_x_m - spec.x_m, spec.goal_y_m - spec.y_m);
-            self.dynamics[i] = Dynamics::from_type(t);
-            self.length_m[i] = t.length_m;
-            self.beam_m[i] = t.beam_m;
-            self.obstacle_clearance_m[i] = self
+            let slot = &mut self.slots[base + v];
+            slot.state =
+                VesselState::new(spec.x_m, spec.y_m, wrap_pi(deg_to_rad(spec.heading_deg)));
+            slot.speed_mps = spec.speed_mps.unwrap_or(t.service_speed_mps);
+            slot.goal_x_m = spec.goal_x_m;
+            slot.goal_y_m = spec.goal_y_m;
+            slot.goal_radius_m = spec.goal_radius_m;
+            slot.goal_distance_m = norm(spec.goal_x_m - spec.x_m, spec.goal_y_m - spec.y_m);
+            slot.dynamics = Dynamics::from_type(t);
+            slot.length_m = t.length_m;
+            slot.beam_m = t.beam_m;
+            slot.obstacle_clearance_m = self
                 .config
                 .collision
                 .obstacle_clearance_m
                 .unwrap_or(0.5 * t.length_m);
-            self.pd_gains[i] = pd_gains(&self.dynamics[i]);
-            self.controller[i] = spec.controller;
-            self.is_agent[i] = spec.controller == Controller::Policy;
-            self.present[i] = true;
-            self.status[i] = VesselStatus::Active;
-            self.collided_with[i] = None;
-            self.last_reward[i] = 0.0;
-            self.episode_return[i] = 0.0;
-            self.min_separation_m[i] = f64::INFINITY;
-            self.path_length_m[i] = 0.0;
-            self.steps_active[i] = 0;
+            slot.pd_gains = pd_gains(&slot.dynamics);
+            slot.controller = spec.controller;
+            slot.is_agent = spec.controller == Controller::Policy;
+            slot.present = true;
+            slot.status = VesselStatus::Active;
+            slot.collided_with = None;
+            slot.last_reward = 0.0;
+            slot.episode_return = 0.0;
+            slot.min_separation_m = f64::INFINITY;
+            slot.path_length_m = 0.0;
+            slot.steps_active = 0;
         }
-        self.n_vessels[e] = scenario.vessels.len();
+        let nv = scenario.vessels.len();
+        self.n_vessels[e] = nv;
         self.area[e] = scenario.area;
+        self.geom[e] = ObsGeom::new(&scenario.area);
         self.obstacles[e] = scenario
             .obstacles
             .iter()
@@ -397,12 +473,15 @@ impl BatchEnv {
         };
         self.episode_over[e] = false;
         // Initial separations count toward the minimum.
-        for a in 0..self.n_vessels[e] {
-            for b in (a + 1)..self.n_vessels[e] {
-                let (i, j) = (base + a, base + b);
-                let d = norm(self.x_m[j] - self.x_m[i], self.y_m[j] - self.y_m[i]);
-                self.min_separation_m[i] = self.min_separation_m[i].min(d);
-                self.min_separation_m[j] = self.min_separation_m[j].min(d);
+        let slots = &mut self.slots[base..base + nv];
+        for a in 0..nv {
+            for b in (a + 1)..nv {
+                let d = norm(
+                    slots[b].state.x_m - slots[a].state.x_m,
+                    slots[b].state.y_m - slots[a].state.y_m,
+                );
+                slots[a].min_separation_m = slots[a].min_separation_m.min(d);
+                slots[b].min_separation_m = slots[b].min_separation_m.min(d);
             }
         }
         self.scenario[e] = Some(scenario);
@@ -415,23 +494,24 @@ impl BatchEnv {
     pub fn set_agent_flags(&mut self, e: usize, agent: &[bool]) {
         let base = e * self.max_vessels;
         for (v, &a) in agent.iter().enumerate().take(self.n_vessels[e]) {
-            self.is_agent[base + v] = a;
+            self.slots[base + v].is_agent = a;
         }
     }
 
     /// A view of vessel `v` of episode `e`.
     pub fn vessel(&self, e: usize, v: usize) -> VesselView {
-        let i = e * self.max_vessels + v;
+        let slot = &self.slots[e * self.max_vessels + v];
+        let s = &slot.state;
         VesselView {
-            x_m: self.x_m[i],
-            y_m: self.y_m[i],
-            heading_deg: crate::units::wrap_360_deg(rad_to_deg(self.heading_rad[i])),
-            speed_mps: self.speed_mps[i],
-            rudder_deg: rad_to_deg(self.rudder[i]),
-            yaw_rate_deg_per_s: rad_to_deg(self.yaw_rate[i]),
-            status: self.status[i],
-            last_reward: self.last_reward[i],
-            episode_return: self.episode_return[i],
+            x_m: s.x_m,
+            y_m: s.y_m,
+            heading_deg: crate::units::wrap_360_deg(rad_to_deg(s.heading_rad)),
+            speed_mps: slot.speed_mps,
+            rudder_deg: rad_to_deg(s.rudder_rad),
+            yaw_rate_deg_per_s: rad_to_deg(s.yaw_rate_rad_per_s),
+            status: slot.status,
+            last_reward: slot.last_reward,
+            episode_return: slot.episode_return,
         }
     }
 
@@ -442,24 +522,8 @@ impl BatchEnv {
 
     /// Positions of the slots of episode `e` that still interact (for communication masks).
     pub fn interacting(&self, e: usize, v: usize) -> bool {
-        let i = e * self.max_vessels + v;
-        self.present[i] && self.interacts(i)
-    }
-
-    #[inline]
-    fn interacts(&self, i: usize) -> bool {
-        match self.status[i] {
-            VesselStatus::Active => true,
-            VesselStatus::Done(_) => self.config.done_vessels != DoneVessels::Remove,
-        }
-    }
-
-    #[inline]
-    fn moves(&self, i: usize) -> bool {
-        match self.status[i] {
-            VesselStatus::Active => true,
-            VesselStatus::Done(_) => self.config.done_vessels == DoneVessels::KeepCourse,
-        }
+        let slot = &self.slots[e * self.max_vessels + v];
+        slot.present && (slot.active() || DoneRules::new(self.config.done_vessels).interact)
     }
 
     /// Allocates output buffers of the right sizes.
@@ -474,17 +538,13 @@ impl BatchEnv {
             episode_done: vec![false; self.n_envs],
             finished: Vec::new(),
         };
-        for e in 0..self.n_envs {
-            self.write_observations(e, &mut out);
-        }
+        self.write_observations(&mut out);
         out
     }
 
     /// Observations of the current state (e.g. the first of an episode) into `out`.
     pub fn observe(&self, out: &mut StepOutput) {
-        for e in 0..self.n_envs {
-            self.write_observations(e, out);
-        }
+        self.write_observations(out);
     }
 
     /// Advances every running episode by one decision interval. `actions` has one entry per slot
@@ -506,16 +566,19 @@ impl BatchEnv {
                 actual: actions.len(),
             });
         }
-        if let Some(bad) = actions.iter().enumerate().find(|&(i, &a)| {
-            (a as usize) >= N_ACTIONS
-                && self.present[i]
-                && self.status[i] == VesselStatus::Active
-                && self.controller[i] == Controller::Policy
-        }) {
+        // Cheap scan first; the slots are looked at only when some index is out of range.
+        if actions.iter().any(|&a| (a as usize) >= N_ACTIONS)
+            && let Some((&bad, _)) = actions.iter().zip(&self.slots).find(|&(&a, slot)| {
+                (a as usize) >= N_ACTIONS
+                    && slot.present
+                    && slot.active()
+                    && slot.controller == Controller::Policy
+            })
+        {
             return Err(SimError::Shape {
                 what: "action index (must be < 5)",
                 expected: N_ACTIONS,
-                actual: *bad.1 as usize,
+                actual: bad as usize,
             });
         }
         if out.reward.len() != n
@@ -525,19 +588,16 @@ impl BatchEnv {
             *out = self.new_output();
         }
         out.finished.clear();
+        out.reward.fill(0.0);
+        out.vessel_done.fill(false);
+        out.truncated.fill(false);
+        out.episode_done.fill(false);
+        self.integrate_all(actions);
         for e in 0..self.n_envs {
-            let base = e * self.max_vessels;
-            for v in 0..self.max_vessels {
-                out.reward[base + v] = 0.0;
-                out.vessel_done[base + v] = false;
-                out.truncated[base + v] = false;
-            }
-            out.episode_done[e] = false;
             if self.episode_over[e] {
-                self.write_observations(e, out);
                 continue;
             }
-            let ended = self.step_episode(e, &actions[base..base + self.max_vessels], out);
+            let ended = self.step_episode(e, out);
             if ended {
                 out.episode_done[e] = true;
                 out.finished.push(self.summary(e));
@@ -547,134 +607,174 @@ impl BatchEnv {
                     self.reset_env(e, next)?;
                 }
             }
-            self.write_observations(e, out);
         }
+        // Observations of every episode after all have stepped (an episode's observation
+        // depends on its own state only).
+        self.write_observations(out);
         Ok(())
     }
 
-    /// One step of episode `e`; returns whether the episode ended.
-    fn step_episode(&mut self, e: usize, actions: &[u8], out: &mut StepOutput) -> bool {
-        let base = e * self.max_vessels;
-        let nv = self.n_vessels[e];
+    /// Step 1 of every running episode, in one pass over the slots before anything else:
+    /// controls (scripted controllers, policy actions) and dynamics. Vessels do not interact
+    /// here, so doing all episodes first changes nothing but the order of independent work.
+    fn integrate_all(&mut self, actions: &[u8]) {
+        let mv = self.max_vessels;
         let dt = self.config.time_step_s;
         let substeps = self.config.integration_substeps;
-
-        // 1. Controls and dynamics.
-        for v in 0..nv {
-            let i = base + v;
-            self.x0[i] = self.x_m[i];
-            self.y0[i] = self.y_m[i];
-            self.event[i] = StepEvent::None;
-            self.near_miss[i] = 0.0;
-            if !self.moves(i) {
+        let done = DoneRules::new(self.config.done_vessels);
+        let h = dt / f64::from(substeps);
+        self.moving.clear();
+        self.moving_split.clear();
+        for (e, ((slots, actions), (&nv, &over))) in self
+            .slots
+            .chunks_exact_mut(mv)
+            .zip(actions.chunks_exact(mv))
+            .zip(self.n_vessels.iter().zip(&self.episode_over))
+            .enumerate()
+        {
+            if over {
                 continue;
             }
-            let active = self.status[i] == VesselStatus::Active;
-            let command = if !active {
-                0.0
-            } else {
-                match self.controller[i] {
-                    Controller::Policy => deg_to_rad(RUDDER_ACTIONS_DEG[actions[v] as usize]),
-                    Controller::KeepCourse => 0.0,
-                    Controller::GoalSeeking => {
-                        let desired = bearing_rad(
-                            self.goal_x_m[i] - self.x_m[i],
-                            self.goal_y_m[i] - self.y_m[i],
-                        );
-                        let err = wrap_pi(desired - self.heading_rad[i]);
-                        let (kp, kd) = self.pd_gains[i];
-                        kp * err - kd * self.yaw_rate[i]
-                    }
+            for (v, (slot, &action)) in slots[..nv].iter_mut().zip(&actions[..nv]).enumerate() {
+                slot.x0 = slot.state.x_m;
+                slot.y0 = slot.state.y_m;
+                slot.event = StepEvent::None;
+                slot.near_miss = 0.0;
+                let active = slot.active();
+                if !(active || done.move_on) {
+                    continue;
                 }
-            };
-            let mut s = VesselState {
-                x_m: self.x_m[i],
-                y_m: self.y_m[i],
-                heading_rad: self.heading_rad[i],
-                sin_psi: self.sin_psi[i],
-                cos_psi: self.cos_psi[i],
-                yaw_rate_rad_per_s: self.yaw_rate[i],
-                rudder_rad: self.rudder[i],
-            };
-            integrate(
-                &self.dynamics[i],
-                &mut s,
-                command,
-                self.speed_mps[i],
+                let command = if !active {
+                    0.0
+                } else {
+                    match slot.controller {
+                        Controller::Policy => deg_to_rad(RUDDER_ACTIONS_DEG[action as usize]),
+                        Controller::KeepCourse => 0.0,
+                        Controller::GoalSeeking => {
+                            let s = &slot.state;
+                            let desired = bearing_rad(slot.goal_x_m - s.x_m, slot.goal_y_m - s.y_m);
+                            let err = wrap_pi(desired - s.heading_rad);
+                            let (kp, kd) = slot.pd_gains;
+                            kp * err - kd * s.yaw_rate_rad_per_s
+                        }
+                    }
+                };
+                slot.command_rad = command;
+                slot.path_length_m += slot.speed_mps * dt;
+                // Vessels whose rudder reaches its command inside the (first) sub-step need a
+                // second RK4 phase: they go to the back, so that pairs mostly agree.
+                let d = &slot.dynamics;
+                let diff =
+                    command.clamp(-d.max_rudder_rad, d.max_rudder_rad) - slot.state.rudder_rad;
+                let split = diff != 0.0 && diff.abs() / d.rudder_rate_rad_per_s < h;
+                let i = (e * mv + v) as u32;
+                if split {
+                    self.moving_split.push(i);
+                } else {
+                    self.moving.push(i);
+                }
+            }
+        }
+        self.moving.extend_from_slice(&self.moving_split);
+        // The moving vessels in pairs (any two: they are independent), then the odd one.
+        let mut pairs = self.moving.chunks_exact(2);
+        for pair in &mut pairs {
+            let [a, b] = self
+                .slots
+                .get_disjoint_mut([pair[0] as usize, pair[1] as usize])
+                .expect("moving slots are distinct and in range");
+            integrate_pair(
+                [&a.dynamics, &b.dynamics],
+                [&mut a.state, &mut b.state],
+                [a.command_rad, b.command_rad],
+                [a.speed_mps, b.speed_mps],
                 dt,
                 substeps,
             );
-            self.x_m[i] = s.x_m;
-            self.y_m[i] = s.y_m;
-            self.heading_rad[i] = s.heading_rad;
-            self.sin_psi[i] = s.sin_psi;
-            self.cos_psi[i] = s.cos_psi;
-            self.yaw_rate[i] = s.yaw_rate_rad_per_s;
-            self.rudder[i] = s.rudder_rad;
-            self.path_length_m[i] += self.speed_mps[i] * dt;
         }
+        if let &[i] = pairs.remainder() {
+            let a = &mut self.slots[i as usize];
+            integrate(
+                &a.dynamics,
+                &mut a.state,
+                a.command_rad,
+                a.speed_mps,
+                dt,
+                substeps,
+            );
+        }
+    }
+
+    /// Steps 2–5 of episode `e` (after `integrate_all`); returns whether the episode ended.
+    ///
+    /// The episode's slots are taken as one sub-slice of length `n_vessels` and the config's
+    /// switches are read once, so the per-vessel loops carry almost no bounds checks.
+    fn step_episode(&mut self, e: usize, out: &mut StepOutput) -> bool {
+        let base = e * self.max_vessels;
+        let nv = self.n_vessels[e];
+        let cfg = &self.config;
+        let dt = cfg.time_step_s;
+        let done = DoneRules::new(cfg.done_vessels);
+        let slots = &mut self.slots[base..base + nv];
 
         // 2. Vessel–vessel: closest approach over the step.
-        let collision = &self.config.collision;
+        let collision = &cfg.collision;
         let sd2 = collision.safety_distance_m * collision.safety_distance_m;
-        let near_d = self.config.reward.shaped.near_miss_distance_m;
+        let near_d = cfg.reward.shaped.near_miss_distance_m;
         for a in 0..nv {
-            let i = base + a;
-            if !self.interacts(i) {
+            let (head, tail) = slots.split_at_mut(a + 1);
+            let sa = &mut head[a];
+            if !(sa.active() || done.interact) {
                 continue;
             }
-            for b in (a + 1)..nv {
-                let j = base + b;
-                if !self.interacts(j) {
+            for (k, sb) in tail.iter_mut().enumerate() {
+                if !(sb.active() || done.interact) {
                     continue;
                 }
-                let (p0x, p0y) = (self.x0[j] - self.x0[i], self.y0[j] - self.y0[i]);
-                let (p1x, p1y) = (self.x_m[j] - self.x_m[i], self.y_m[j] - self.y_m[i]);
+                let b = a + 1 + k;
+                let (p0x, p0y) = (sb.x0 - sa.x0, sb.y0 - sa.y0);
+                let (p1x, p1y) = (sb.state.x_m - sa.state.x_m, sb.state.y_m - sa.state.y_m);
                 let (min_d2, tau) = segment_min_distance_sq(p0x, p0y, p1x - p0x, p1y - p0y);
                 let min_d = min_d2.sqrt();
-                self.min_separation_m[i] = self.min_separation_m[i].min(min_d);
-                self.min_separation_m[j] = self.min_separation_m[j].min(min_d);
+                sa.min_separation_m = sa.min_separation_m.min(min_d);
+                sb.min_separation_m = sb.min_separation_m.min(min_d);
                 if min_d < near_d {
                     let w = 1.0 - min_d / near_d;
-                    self.near_miss[i] += w;
-                    self.near_miss[j] += w;
+                    sa.near_miss += w;
+                    sb.near_miss += w;
                 }
                 let hit = match collision.vessel_model {
                     VesselCollisionModel::Circle => min_d2 < sd2,
                     VesselCollisionModel::Domain => {
                         let (mx, my) = (p0x + tau * (p1x - p0x), p0y + tau * (p1y - p0y));
-                        let s = collision.domain_scale;
+                        let sc = collision.domain_scale;
                         in_domain_sc(
-                            self.length_m[i],
-                            self.beam_m[i],
-                            s,
-                            self.sin_psi[i],
-                            self.cos_psi[i],
+                            sa.length_m,
+                            sa.beam_m,
+                            sc,
+                            sa.state.sin_psi,
+                            sa.state.cos_psi,
                             mx,
                             my,
                         ) || in_domain_sc(
-                            self.length_m[j],
-                            self.beam_m[j],
-                            s,
-                            self.sin_psi[j],
-                            self.cos_psi[j],
+                            sb.length_m,
+                            sb.beam_m,
+                            sc,
+                            sb.state.sin_psi,
+                            sb.state.cos_psi,
                             -mx,
                             -my,
                         )
                     }
                 };
                 if hit {
-                    if self.status[i] == VesselStatus::Active
-                        && self.event[i] != StepEvent::VesselCollision
-                    {
-                        self.event[i] = StepEvent::VesselCollision;
-                        self.collided_with[i] = Some(b as u32);
+                    if sa.active() && sa.event != StepEvent::VesselCollision {
+                        sa.event = StepEvent::VesselCollision;
+                        sa.collided_with = Some(b as u32);
                     }
-                    if self.status[j] == VesselStatus::Active
-                        && self.event[j] != StepEvent::VesselCollision
-                    {
-                        self.event[j] = StepEvent::VesselCollision;
-                        self.collided_with[j] = Some(a as u32);
+                    if sb.active() && sb.event != StepEvent::VesselCollision {
+                        sb.event = StepEvent::VesselCollision;
+                        sb.collided_with = Some(a as u32);
                     }
                 }
             }
@@ -682,83 +782,89 @@ impl BatchEnv {
 
         // 3. Obstacles, area, goal; 4. rewards and statuses.
         let area = self.area[e];
-        for v in 0..nv {
-            let i = base + v;
-            if self.status[i] != VesselStatus::Active {
+        let obstacles = &self.obstacles[e][..];
+        let reward_cfg = &cfg.reward;
+        let heading_always = match reward_cfg.preset {
+            RewardPreset::Paper => false,
+            RewardPreset::Shaped => reward_cfg.shaped.heading_weight != 0.0,
+        };
+        let s = base..base + nv;
+        let reward_out = &mut out.reward[s.clone()];
+        let done_out = &mut out.vessel_done[s.clone()];
+        let truncated_out = &mut out.truncated[s];
+        for ((slot, reward_out), done_out) in slots
+            .iter_mut()
+            .zip(reward_out.iter_mut())
+            .zip(done_out.iter_mut())
+        {
+            if !slot.active() {
                 continue;
             }
-            let (dx, dy) = (self.x_m[i] - self.x0[i], self.y_m[i] - self.y0[i]);
-            if self.event[i] == StepEvent::None {
-                let clearance = self.obstacle_clearance_m[i];
-                let step_len = self.speed_mps[i] * dt;
-                for (k, o) in self.obstacles[e].iter().enumerate() {
+            let (x, y) = (slot.state.x_m, slot.state.y_m);
+            let (x0, y0) = (slot.x0, slot.y0);
+            let (dx, dy) = (x - x0, y - y0);
+            let step_len = slot.speed_mps * dt;
+            let mut ev = slot.event;
+            if ev == StepEvent::None {
+                let clearance = slot.obstacle_clearance_m;
+                for (k, o) in obstacles.iter().enumerate() {
                     let r = o[2] + clearance;
                     // Cheap rejection: farther than radius + step length at the start.
-                    let (sx, sy) = (self.x0[i] - o[0], self.y0[i] - o[1]);
+                    let (sx, sy) = (x0 - o[0], y0 - o[1]);
                     let reach = r + step_len;
                     if sx * sx + sy * sy >= reach * reach {
                         continue;
                     }
                     let (min_d2, _) = segment_min_distance_sq(sx, sy, dx, dy);
                     if min_d2 < r * r {
-                        self.event[i] = StepEvent::ObstacleCollision;
-                        self.collided_with[i] = Some(k as u32);
+                        ev = StepEvent::ObstacleCollision;
+                        slot.collided_with = Some(k as u32);
                         break;
                     }
                 }
             }
-            if self.event[i] == StepEvent::None && !area.contains(self.x_m[i], self.y_m[i]) {
-                self.event[i] = StepEvent::OutOfArea;
+            if ev == StepEvent::None && !area.contains(x, y) {
+                ev = StepEvent::OutOfArea;
             }
-            let (gdx, gdy) = (
-                self.goal_x_m[i] - self.x_m[i],
-                self.goal_y_m[i] - self.y_m[i],
-            );
+            let (gx, gy, gr) = (slot.goal_x_m, slot.goal_y_m, slot.goal_radius_m);
+            let (gdx, gdy) = (gx - x, gy - y);
             let goal_d = norm(gdx, gdy);
             // The goal can only be reached when it was within radius + step length.
-            if self.event[i] == StepEvent::None
-                && self.goal_distance_m[i] < self.goal_radius_m[i] + self.speed_mps[i] * dt
-            {
-                let (min_d2, _) = segment_min_distance_sq(
-                    self.x0[i] - self.goal_x_m[i],
-                    self.y0[i] - self.goal_y_m[i],
-                    dx,
-                    dy,
-                );
-                if min_d2 < self.goal_radius_m[i] * self.goal_radius_m[i] {
-                    self.event[i] = StepEvent::GoalReached;
+            if ev == StepEvent::None && slot.goal_distance_m < gr + step_len {
+                let (min_d2, _) = segment_min_distance_sq(x0 - gx, y0 - gy, dx, dy);
+                if min_d2 < gr * gr {
+                    ev = StepEvent::GoalReached;
                 }
             }
+            slot.event = ev;
             // Δψ = bearing to goal − heading, from the goal vector in the own frame (one atan2, no
             // wrapping needed): atan2(starboard, ahead).
             // Only computed when the reward uses it.
-            let needs_heading = match self.config.reward.preset {
-                RewardPreset::Paper => {
-                    self.event[i] != StepEvent::None && self.event[i] != StepEvent::GoalReached
-                }
-                RewardPreset::Shaped => self.config.reward.shaped.heading_weight != 0.0,
+            let needs_heading = match reward_cfg.preset {
+                RewardPreset::Paper => ev != StepEvent::None && ev != StepEvent::GoalReached,
+                RewardPreset::Shaped => heading_always,
             };
             let heading_error = if needs_heading {
-                let (sp, cp) = (self.sin_psi[i], self.cos_psi[i]);
+                let (sp, cp) = (slot.state.sin_psi, slot.state.cos_psi);
                 fast_atan2(gdx * cp - gdy * sp, gdx * sp + gdy * cp)
             } else {
                 0.0
             };
             let inputs = RewardInputs {
-                goal_distance_before_m: self.goal_distance_m[i],
+                goal_distance_before_m: slot.goal_distance_m,
                 goal_distance_m: goal_d,
                 heading_error_rad: heading_error,
-                rudder_fraction: self.rudder[i].abs() / self.dynamics[i].max_rudder_rad,
-                near_miss_sum: self.near_miss[i],
-                event: self.event[i],
+                rudder_fraction: slot.state.rudder_rad.abs() / slot.dynamics.max_rudder_rad,
+                near_miss_sum: slot.near_miss,
+                event: ev,
             };
-            let r = step_reward(&self.config.reward, &inputs);
-            self.goal_distance_m[i] = goal_d;
-            self.last_reward[i] = r;
-            self.episode_return[i] += r;
-            self.steps_active[i] += 1;
-            out.reward[i] = r as f32;
-            let outcome = match self.event[i] {
+            let r = step_reward(reward_cfg, &inputs);
+            slot.goal_distance_m = goal_d;
+            slot.last_reward = r;
+            slot.episode_return += r;
+            slot.steps_active += 1;
+            *reward_out = r as f32;
+            let outcome = match ev {
                 StepEvent::None => None,
                 StepEvent::GoalReached => Some(Outcome::Goal),
                 StepEvent::VesselCollision => Some(Outcome::VesselCollision),
@@ -766,10 +872,10 @@ impl BatchEnv {
                 StepEvent::OutOfArea => Some(Outcome::OutOfArea),
             };
             if let Some(o) = outcome {
-                self.status[i] = VesselStatus::Done(o);
-                out.vessel_done[i] = true;
-                if self.config.done_vessels == DoneVessels::Hold {
-                    self.yaw_rate[i] = 0.0;
+                slot.status = VesselStatus::Done(o);
+                *done_out = true;
+                if done.hold {
+                    slot.state.yaw_rate_rad_per_s = 0.0;
                 }
             }
         }
@@ -778,19 +884,23 @@ impl BatchEnv {
         self.step_count[e] += 1;
         let timed_out = self.step_count[e] >= self.max_steps[e];
         if timed_out {
-            for v in 0..nv {
-                let i = base + v;
-                if self.status[i] == VesselStatus::Active {
-                    self.status[i] = VesselStatus::Done(Outcome::Timeout);
-                    out.vessel_done[i] = true;
-                    out.truncated[i] = true;
+            for ((slot, done_out), truncated_out) in slots
+                .iter_mut()
+                .zip(done_out.iter_mut())
+                .zip(truncated_out.iter_mut())
+            {
+                if slot.active() {
+                    slot.status = VesselStatus::Done(Outcome::Timeout);
+                    *done_out = true;
+                    *truncated_out = true;
                 }
             }
         }
-        let any_agent = (0..nv).any(|v| self.is_agent[base + v]);
-        let all_done = (0..nv)
-            .filter(|&v| !any_agent || self.is_agent[base + v])
-            .all(|v| self.status[base + v] != VesselStatus::Active);
+        let any_agent = slots.iter().any(|s| s.is_agent);
+        let all_done = slots
+            .iter()
+            .filter(|s| !any_agent || s.is_agent)
+            .all(|s| !s.active());
         timed_out || all_done
     }
 
@@ -799,12 +909,12 @@ impl BatchEnv {
         let scenario = self.scenario(e);
         let vessels = (0..self.n_vessels[e])
             .map(|v| {
-                let i = base + v;
-                let outcome = match self.status[i] {
+                let slot = &self.slots[base + v];
+                let outcome = match slot.status {
                     VesselStatus::Done(o) => o,
                     VesselStatus::Active => Outcome::Timeout,
                 };
-                let collided_with = match (outcome, self.collided_with[i]) {
+                let collided_with = match (outcome, slot.collided_with) {
                     (Outcome::VesselCollision, Some(j)) => {
                         Some(scenario.vessels[j as usize].name.clone())
                     }
@@ -815,14 +925,14 @@ impl BatchEnv {
                 };
                 VesselOutcome {
                     name: scenario.vessels[v].name.clone(),
-                    is_agent: self.is_agent[i],
-                    controller: self.controller[i],
+                    is_agent: slot.is_agent,
+                    controller: slot.controller,
                     outcome,
                     collided_with,
-                    min_separation_m: self.min_separation_m[i],
-                    episode_return: self.episode_return[i],
-                    steps: self.steps_active[i],
-                    path_length_m: self.path_length_m[i],
+                    min_separation_m: slot.min_separation_m,
+                    episode_return: slot.episode_return,
+                    steps: slot.steps_active,
+                    path_length_m: slot.path_length_m,
                 }
             })
             .collect();
@@ -835,9 +945,14 @@ impl BatchEnv {
         }
     }
 
-    /// Writes the observations (and agent_active flags) of episode `e`.
-    fn write_observations(&self, e: usize, out: &mut StepOutput) {
-        let base = e * self.max_vessels;
+    /// Writes the observations (and agent_active flags) of every episode: one pass over all
+    /// slots, after every episode has stepped (and reset), with the config's constants computed
+    /// once.
+    ///
+    /// Every entry of an acting slot's vector is written exactly once (features, or zeros for
+    /// empty vessel and obstacle entries), so the buffer is never cleared first.
+    fn write_observations(&self, out: &mut StepOutput) {
+        let mv = self.max_vessels;
         let od = self.obs_dim;
         let oc = &self.config.observation;
         let d_scale = 1.0 / oc.distance_scale_m;
@@ -845,105 +960,148 @@ impl BatchEnv {
         let t_scale = 1.0 / oc.time_scale_s;
         let clip = oc.clip;
         let range2 = oc.sensor_range_m * oc.sensor_range_m;
-        let area = self.area[e];
-        let (cx, cy) = (
-            0.5 * (area.x_min_m + area.x_max_m),
-            0.5 * (area.y_min_m + area.y_max_m),
-        );
-        let (inv_hw, inv_hh) = (2.0 / area.width_m(), 2.0 / area.height_m());
-        let nv = self.n_vessels[e];
-        for v in 0..self.max_vessels {
-            let i = base + v;
-            let o = &mut out.obs[i * od..(i + 1) * od];
-            let acting = v < nv
-                && self.present[i]
-                && self.is_agent[i]
-                && self.controller[i] == Controller::Policy
-                && self.status[i] == VesselStatus::Active
-                && !self.episode_over[e];
-            out.agent_active[i] = acting;
-            o.fill(0.0);
-            if !acting {
-                continue;
-            }
-            let c = |x: f64| x.clamp(-clip, clip) as f32;
-            let (sp, cp) = (self.sin_psi[i], self.cos_psi[i]);
-            let (x, y) = (self.x_m[i], self.y_m[i]);
-            let (gdx, gdy) = (self.goal_x_m[i] - x, self.goal_y_m[i] - y);
-            o[0] = sp as f32;
-            o[1] = cp as f32;
-            o[2] = c(self.rudder[i] / self.dynamics[i].max_rudder_rad);
-            o[3] = c((x - cx) * inv_hw);
-            o[4] = c((y - cy) * inv_hh);
-            o[5] = c((gdx * sp + gdy * cp) * d_scale);
-            o[6] = c((gdx * cp - gdy * sp) * d_scale);
-            o[7] = c(norm(gdx, gdy) * d_scale);
-            o[8] = c(self.yaw_rate[i] / self.dynamics[i].max_yaw_rate_rad_per_s);
-            o[9] = ((area.x_max_m - x) * d_scale).clamp(0.0, 1.0) as f32;
-            o[10] = ((x - area.x_min_m) * d_scale).clamp(0.0, 1.0) as f32;
-            o[11] = ((area.y_max_m - y) * d_scale).clamp(0.0, 1.0) as f32;
-            o[12] = ((y - area.y_min_m) * d_scale).clamp(0.0, 1.0) as f32;
+        let done = DoneRules::new(self.config.done_vessels);
+        let own_end = OWN_FEATURES + crate::obs::BOUNDARY_FEATURES;
+        let vessels_len = VESSEL_FEATURES * oc.nearest_vessels;
+        let mut near = TopK::new(oc.nearest_vessels);
+        let mut near_obs = TopK::new(oc.nearest_obstacles);
+        let c = |x: f64| clip_f32(x, clip);
 
-            let (vx, vy) = (self.speed_mps[i] * sp, self.speed_mps[i] * cp);
-            let mut near = TopK::new(oc.nearest_vessels);
-            for u in 0..nv {
-                let j = base + u;
-                if u == v || !self.interacts(j) {
+        // One chunking of the whole buffers (a division each), then `mv` slots per episode.
+        let mut obs_slots = out.obs.chunks_exact_mut(od);
+        for (e, (agent_active, all_slots)) in out
+            .agent_active
+            .chunks_exact_mut(mv)
+            .zip(self.slots.chunks_exact(mv))
+            .enumerate()
+        {
+            let area = self.area[e];
+            let geom = self.geom[e];
+            let (cx, cy, inv_hw, inv_hh) = (geom.cx, geom.cy, geom.inv_hw, geom.inv_hh);
+            let nv = self.n_vessels[e];
+            let episode_over = self.episode_over[e];
+            let slots = &all_slots[..nv];
+            let obstacles = &self.obstacles[e][..];
+
+            for (v, ((o, active), me)) in (&mut obs_slots)
+                .take(mv)
+                .zip(agent_active.iter_mut())
+                .zip(all_slots)
+                .enumerate()
+            {
+                let acting = v < nv
+                    && me.present
+                    && me.is_agent
+                    && me.controller == Controller::Policy
+                    && me.active()
+                    && !episode_over;
+                *active = acting;
+                if !acting {
+                    o.fill(0.0);
                     continue;
                 }
-                let d2 = (self.x_m[j] - x).powi(2) + (self.y_m[j] - y).powi(2);
-                if d2 <= range2 {
-                    near.push(d2, u as u32);
+                let (own, rest) = o.split_at_mut(own_end);
+                let (vessel_part, obstacle_part) = rest.split_at_mut(vessels_len);
+                let s = &me.state;
+                let (sp, cp) = (s.sin_psi, s.cos_psi);
+                let (x, y) = (s.x_m, s.y_m);
+                let (gdx, gdy) = (me.goal_x_m - x, me.goal_y_m - y);
+                own[0] = sp as f32;
+                own[1] = cp as f32;
+                own[2] = c(s.rudder_rad / me.dynamics.max_rudder_rad);
+                own[3] = c((x - cx) * inv_hw);
+                own[4] = c((y - cy) * inv_hh);
+                own[5] = c((gdx * sp + gdy * cp) * d_scale);
+                own[6] = c((gdx * cp - gdy * sp) * d_scale);
+                own[7] = c(norm(gdx, gdy) * d_scale);
+                own[8] = c(s.yaw_rate_rad_per_s / me.dynamics.max_yaw_rate_rad_per_s);
+                own[9] = ((area.x_max_m - x) * d_scale).clamp(0.0, 1.0) as f32;
+                own[10] = ((x - area.x_min_m) * d_scale).clamp(0.0, 1.0) as f32;
+                own[11] = ((area.y_max_m - y) * d_scale).clamp(0.0, 1.0) as f32;
+                own[12] = ((y - area.y_min_m) * d_scale).clamp(0.0, 1.0) as f32;
+
+                let (vx, vy) = (me.speed_mps * sp, me.speed_mps * cp);
+                near.clear();
+                for (u, other) in slots.iter().enumerate() {
+                    if u == v || !(other.active() || done.interact) {
+                        continue;
+                    }
+                    let d2 = (other.state.x_m - x).powi(2) + (other.state.y_m - y).powi(2);
+                    if d2 <= range2 {
+                        near.push(d2, u as u32);
+                    }
                 }
-            }
-            let mut off = OWN_FEATURES + crate::obs::BOUNDARY_FEATURES;
-            for (&d2, &u) in near.keys().iter().zip(near.items()) {
-                let j = base + u as usize;
-                let (px, py) = (self.x_m[j] - x, self.y_m[j] - y);
-                let moving = self.moves(j);
-                let (ux, uy) = if moving {
-                    (
-                        self.speed_mps[j] * self.sin_psi[j],
-                        self.speed_mps[j] * self.cos_psi[j],
-                    )
-                } else {
-                    (0.0, 0.0)
-                };
-                let (rvx, rvy) = (ux - vx, uy - vy);
-                let cpa = cpa_relative(px, py, rvx, rvy);
-                let f = &mut o[off..off + VESSEL_FEATURES];
-                f[0] = 1.0;
-                f[1] = c((px * sp + py * cp) * d_scale);
-                f[2] = c((px * cp - py * sp) * d_scale);
-                f[3] = c((rvx * sp + rvy * cp) * s_scale);
-                f[4] = c((rvx * cp - rvy * sp) * s_scale);
-                f[5] = c(d2.sqrt() * d_scale);
-                f[6] = c(cpa.dcpa_m * d_scale);
-                f[7] = (cpa.tcpa_s * t_scale).clamp(-1.0, 1.0) as f32;
-                off += VESSEL_FEATURES;
-            }
-            off =
-                OWN_FEATURES + crate::obs::BOUNDARY_FEATURES + VESSEL_FEATURES * oc.nearest_vessels;
-            let mut near_obs = TopK::new(oc.nearest_obstacles);
-            for (k, ob) in self.obstacles[e].iter().enumerate() {
-                let d = norm(ob[0] - x, ob[1] - y) - ob[2];
-                if d * d.abs() <= range2 {
-                    near_obs.push(d, k as u32);
+                // Found entries, then zeros, in one loop (no separate clearing pass).
+                let (keys, items) = (near.keys(), near.items());
+                for (n, f) in vessel_part.chunks_exact_mut(VESSEL_FEATURES).enumerate() {
+                    let f: &mut [f32; VESSEL_FEATURES] =
+                        f.try_into().expect("chunks of the entry size");
+                    let (Some(&d2), Some(&u)) = (keys.get(n), items.get(n)) else {
+                        *f = [0.0; VESSEL_FEATURES];
+                        continue;
+                    };
+                    let other = &slots[u as usize];
+                    let t = &other.state;
+                    let (px, py) = (t.x_m - x, t.y_m - y);
+                    let (ux, uy) = if other.active() || done.move_on {
+                        (other.speed_mps * t.sin_psi, other.speed_mps * t.cos_psi)
+                    } else {
+                        (0.0, 0.0)
+                    };
+                    let (rvx, rvy) = (ux - vx, uy - vy);
+                    let cpa = cpa_relative(px, py, rvx, rvy);
+                    *f = [
+                        1.0,
+                        c((px * sp + py * cp) * d_scale),
+                        c((px * cp - py * sp) * d_scale),
+                        c((rvx * sp + rvy * cp) * s_scale),
+                        c((rvx * cp - rvy * sp) * s_scale),
+                        c(d2.sqrt() * d_scale),
+                        c(cpa.dcpa_m * d_scale),
+                        (cpa.tcpa_s * t_scale).clamp(-1.0, 1.0) as f32,
+                    ];
                 }
-            }
-            for (&edge_d, &k) in near_obs.keys().iter().zip(near_obs.items()) {
-                let ob = self.obstacles[e][k as usize];
-                let (px, py) = (ob[0] - x, ob[1] - y);
-                let f = &mut o[off..off + OBSTACLE_FEATURES];
-                f[0] = 1.0;
-                f[1] = c((px * sp + py * cp) * d_scale);
-                f[2] = c((px * cp - py * sp) * d_scale);
-                f[3] = c(ob[2] * d_scale);
-                f[4] = c(edge_d * d_scale);
-                off += OBSTACLE_FEATURES;
+
+                near_obs.clear();
+                for (k, ob) in obstacles.iter().enumerate() {
+                    let d = norm(ob[0] - x, ob[1] - y) - ob[2];
+                    if d * d.abs() <= range2 {
+                        near_obs.push(d, k as u32);
+                    }
+                }
+                let (keys, items) = (near_obs.keys(), near_obs.items());
+                for (n, f) in obstacle_part
+                    .chunks_exact_mut(OBSTACLE_FEATURES)
+                    .enumerate()
+                {
+                    let f: &mut [f32; OBSTACLE_FEATURES] =
+                        f.try_into().expect("chunks of the entry size");
+                    let (Some(&edge_d), Some(&k)) = (keys.get(n), items.get(n)) else {
+                        *f = [0.0; OBSTACLE_FEATURES];
+                        continue;
+                    };
+                    let ob = obstacles[k as usize];
+                    let (px, py) = (ob[0] - x, ob[1] - y);
+                    *f = [
+                        1.0,
+                        c((px * sp + py * cp) * d_scale),
+                        c((px * cp - py * sp) * d_scale),
+                        c(ob[2] * d_scale),
+                        c(edge_d * d_scale),
+                    ];
+                }
             }
         }
     }
+}
+
+/// `x.clamp(-clip, clip) as f32` for a `clip` known to be positive (validated), without
+/// `f64::clamp`'s check of its bounds; NaN passes through as in `clamp`.
+#[inline(always)]
+fn clip_f32(x: f64, clip: f64) -> f32 {
+    let x = if x < -clip { -clip } else { x };
+    let x = if x > clip { clip } else { x };
+    x as f32
 }
 
 #[cfg(test)]

@@ -5,8 +5,10 @@
 //!   prometheus. Text in (TOML strings), values out; the CLI and services do the IO.
 //! - Planar 3-DOF kinematics with first-order Nomoto yaw dynamics, Norrbin term, rudder-rate and
 //!   yaw-rate limits, constant speed (`vessel`); the paper's five rudder commands (`env`).
-//! - One batched environment ([`BatchEnv`]) laid out as a struct of arrays steps many episodes
-//!   per call with automatic reset; a single episode is a batch of one.
+//! - One batched environment ([`BatchEnv`]) steps many episodes per call with automatic reset; a
+//!   single episode is a batch of one. It keeps one array of per-vessel slots over all episodes
+//!   and steps in phases over all of them (dynamics, then per-episode events, then
+//!   observations), bit-identical to stepping the episodes one by one.
 //! - Observations (`obs`) are Eq. 2 plus documented additions (obstacles, relative velocities,
 //!   CPA, area edges) in the vessel's own frame, fixed size with masks.
 //! - Rewards (`reward`): the `paper` preset is Eq. 8 exactly as printed; `shaped` is the

@@ -121,6 +121,12 @@ impl TopK {
         }
     }
 
+    /// Forgets every key (the buffers are reused, not cleared).
+    #[inline(always)]
+    pub(crate) fn clear(&mut self) {
+        self.len = 0;
+    }
+
     #[inline]
     pub(crate) fn keys(&self) -> &[f64] {
         &self.keys[..self.len]

@@ -13,7 +13,9 @@
 //! command along the exact rate-limited ramp inside the sub-step. The sines and cosines RK4 needs
 //! at the intermediate headings are obtained by rotating the carried (sin ψ, cos ψ) by the small
 //! heading increments (Taylor series, exact to 1e-13), which keeps a step free of library trig
-//! calls; see `units::sin_cos_small`.
+//! calls; see `units::sin_cos_small`. `integrate_pair` advances two vessels at once in the two
+//! lanes of SSE2 registers with exactly the scalar operations, so its results equal `integrate`'s
+//! bit for bit.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -319,6 +321,266 @@ fn rk4_phase(d: &Dynamics, s: &mut VesselState, speed_mps: f64, h: f64, slope: f
     s.rudder_rad = d_full;
 }
 
+/// Two lanes of `f64` with element-wise arithmetic: the two vessels of [`integrate_pair`]. Each
+/// lane performs exactly the operations of the scalar code in the same order (no fused or
+/// reassociated arithmetic), so results are bit-identical to [`integrate`]; the compiler turns
+/// the pairs into SSE2 vector instructions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct F2([f64; 2]);
+
+impl F2 {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        Self([x, x])
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        Self([self.0[0].abs(), self.0[1].abs()])
+    }
+}
+
+macro_rules! f2_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl std::ops::$tr for F2 {
+            type Output = F2;
+            #[inline(always)]
+            fn $f(self, o: F2) -> F2 {
+                F2([self.0[0] $op o.0[0], self.0[1] $op o.0[1]])
+            }
+        }
+    };
+}
+f2_op!(Add, add, +);
+f2_op!(Sub, sub, -);
+f2_op!(Mul, mul, *);
+
+/// The per-lane numbers one RK4 phase needs, gathered from two [`Dynamics`].
+#[derive(Debug, Clone, Copy)]
+struct Dynamics2 {
+    gain_per_s: F2,
+    inv_time_constant_per_s: F2,
+    n3_s2: F2,
+    max_yaw_rate_rad_per_s: F2,
+}
+
+impl Dynamics2 {
+    #[inline(always)]
+    fn yaw_acceleration(&self, r: F2, rudder: F2) -> F2 {
+        (self.gain_per_s * rudder - r - self.n3_s2 * r * r * r) * self.inv_time_constant_per_s
+    }
+}
+
+/// Two [`VesselState`]s, lane by lane.
+#[derive(Debug, Clone, Copy)]
+struct State2 {
+    x_m: F2,
+    y_m: F2,
+    heading_rad: F2,
+    sin_psi: F2,
+    cos_psi: F2,
+    yaw_rate_rad_per_s: F2,
+    rudder_rad: F2,
+}
+
+impl State2 {
+    #[inline(always)]
+    fn gather(a: &VesselState, b: &VesselState) -> Self {
+        Self {
+            x_m: F2([a.x_m, b.x_m]),
+            y_m: F2([a.y_m, b.y_m]),
+            heading_rad: F2([a.heading_rad, b.heading_rad]),
+            sin_psi: F2([a.sin_psi, b.sin_psi]),
+            cos_psi: F2([a.cos_psi, b.cos_psi]),
+            yaw_rate_rad_per_s: F2([a.yaw_rate_rad_per_s, b.yaw_rate_rad_per_s]),
+            rudder_rad: F2([a.rudder_rad, b.rudder_rad]),
+        }
+    }
+
+    #[inline(always)]
+    fn lane(&self, l: usize) -> VesselState {
+        VesselState {
+            x_m: self.x_m.0[l],
+            y_m: self.y_m.0[l],
+            heading_rad: self.heading_rad.0[l],
+            sin_psi: self.sin_psi.0[l],
+            cos_psi: self.cos_psi.0[l],
+            yaw_rate_rad_per_s: self.yaw_rate_rad_per_s.0[l],
+            rudder_rad: self.rudder_rad.0[l],
+        }
+    }
+
+    #[inline(always)]
+    fn set_lane(&mut self, l: usize, s: &VesselState) {
+        self.x_m.0[l] = s.x_m;
+        self.y_m.0[l] = s.y_m;
+        self.heading_rad.0[l] = s.heading_rad;
+        self.sin_psi.0[l] = s.sin_psi;
+        self.cos_psi.0[l] = s.cos_psi;
+        self.yaw_rate_rad_per_s.0[l] = s.yaw_rate_rad_per_s;
+        self.rudder_rad.0[l] = s.rudder_rad;
+    }
+}
+
+/// [`sin_cos_small`] on both lanes: the series on both, then the library for a lane whose
+/// angle is beyond the series' range (rare: the check is one predictable branch).
+#[inline(always)]
+fn sin_cos_small2(a: F2) -> (F2, F2) {
+    const S3: f64 = 1.0 / 6.0;
+    const S5: f64 = 1.0 / 20.0;
+    const S7: f64 = 1.0 / 42.0;
+    const C2: f64 = 1.0 / 2.0;
+    const C4: f64 = 1.0 / 12.0;
+    const C6: f64 = 1.0 / 30.0;
+    const C8: f64 = 1.0 / 56.0;
+    let one = F2::splat(1.0);
+    let a2 = a * a;
+    let mut sin =
+        a * (one - a2 * F2::splat(S3) * (one - a2 * F2::splat(S5) * (one - a2 * F2::splat(S7))));
+    let mut cos = one
+        - a2 * F2::splat(C2)
+            * (one - a2 * F2::splat(C4) * (one - a2 * F2::splat(C6) * (one - a2 * F2::splat(C8))));
+    let big = a.abs();
+    if big.0[0] > 0.3 || big.0[1] > 0.3 {
+        for l in 0..2 {
+            if big.0[l] > 0.3 {
+                (sin.0[l], cos.0[l]) = sin_cos_small(a.0[l]);
+            }
+        }
+    }
+    (sin, cos)
+}
+
+/// [`rk4_phase`] on two vessels at once, lane by lane.
+#[inline(always)]
+fn rk4_phase2(d: &Dynamics2, s: &mut State2, speed_mps: F2, h: F2, slope: F2) {
+    let half = F2::splat(0.5);
+    let two = F2::splat(2.0);
+    let d0 = s.rudder_rad;
+    let d_half = d0 + slope * half * h;
+    let d_full = d0 + slope * h;
+    let r0 = s.yaw_rate_rad_per_s;
+
+    let k1r = d.yaw_acceleration(r0, d0);
+    let k1p = r0;
+    let r_a = r0 + half * h * k1r;
+    let k2r = d.yaw_acceleration(r_a, d_half);
+    let k2p = r_a;
+    let r_b = r0 + half * h * k2r;
+    let k3r = d.yaw_acceleration(r_b, d_half);
+    let k3p = r_b;
+    let r_c = r0 + h * k3r;
+    let k4r = d.yaw_acceleration(r_c, d_full);
+    let k4p = r_c;
+
+    let (s0, c0) = (s.sin_psi, s.cos_psi);
+    let (sa, ca) = sin_cos_small2(half * h * k1p);
+    let (sb, cb) = sin_cos_small2(half * h * k2p);
+    let (sc, cc) = sin_cos_small2(h * k3p);
+    let sin_sum = s0 + two * (s0 * ca + c0 * sa) + two * (s0 * cb + c0 * sb) + (s0 * cc + c0 * sc);
+    let cos_sum = c0 + two * (c0 * ca - s0 * sa) + two * (c0 * cb - s0 * sb) + (c0 * cc - s0 * sc);
+    let h6 = h * F2::splat(1.0 / 6.0);
+    s.x_m = s.x_m + speed_mps * h6 * sin_sum;
+    s.y_m = s.y_m + speed_mps * h6 * cos_sum;
+
+    let dpsi = h6 * (k1p + two * k2p + two * k3p + k4p);
+    let (sd, cd) = sin_cos_small2(dpsi);
+    let mut sin1 = s0 * cd + c0 * sd;
+    let mut cos1 = c0 * cd - s0 * sd;
+    let k = F2::splat(1.5) - half * (sin1 * sin1 + cos1 * cos1);
+    sin1 = sin1 * k;
+    cos1 = cos1 * k;
+    s.sin_psi = sin1;
+    s.cos_psi = cos1;
+    let heading = s.heading_rad + dpsi;
+    s.heading_rad = F2([
+        crate::units::wrap_pi(heading.0[0]),
+        crate::units::wrap_pi(heading.0[1]),
+    ]);
+
+    let r1 = r0 + h6 * (k1r + two * k2r + two * k3r + k4r);
+    let max = d.max_yaw_rate_rad_per_s;
+    let mut r = r1.0;
+    for (r, &max) in r.iter_mut().zip(&max.0) {
+        // `f64::clamp` without its bounds check (the bound is validated positive).
+        if *r < -max {
+            *r = -max;
+        }
+        if *r > max {
+            *r = max;
+        }
+    }
+    s.yaw_rate_rad_per_s = F2(r);
+    s.rudder_rad = d_full;
+}
+
+/// [`integrate`] for two vessels at once with the same `dt_s` and `substeps`: bit-for-bit the
+/// same results as two calls of [`integrate`], in about the time of one. Both lanes run the
+/// first RK4 phase of a sub-step together; the second phase (after the rudder reaches its
+/// command) runs only when a lane needs it, and only that lane takes its result.
+pub(crate) fn integrate_pair(
+    d: [&Dynamics; 2],
+    s: [&mut VesselState; 2],
+    rudder_command_rad: [f64; 2],
+    speed_mps: [f64; 2],
+    dt_s: f64,
+    substeps: u32,
+) {
+    let [sa, sb] = s;
+    let d2 = Dynamics2 {
+        gain_per_s: F2([d[0].gain_per_s, d[1].gain_per_s]),
+        inv_time_constant_per_s: F2([d[0].inv_time_constant_per_s, d[1].inv_time_constant_per_s]),
+        n3_s2: F2([d[0].n3_s2, d[1].n3_s2]),
+        max_yaw_rate_rad_per_s: F2([d[0].max_yaw_rate_rad_per_s, d[1].max_yaw_rate_rad_per_s]),
+    };
+    let command = [
+        rudder_command_rad[0].clamp(-d[0].max_rudder_rad, d[0].max_rudder_rad),
+        rudder_command_rad[1].clamp(-d[1].max_rudder_rad, d[1].max_rudder_rad),
+    ];
+    let speed = F2(speed_mps);
+    let h = dt_s / f64::from(substeps);
+    let mut st = State2::gather(sa, sb);
+    for _ in 0..substeps {
+        // Per lane, as in `integrate`: the first phase's length and rudder slope, and whether
+        // the rudder reaches its command inside the sub-step (then a second phase follows).
+        let mut h1 = [h; 2];
+        let mut slope = [0.0; 2];
+        let mut h2 = [h; 2];
+        let mut split = [false; 2];
+        for l in 0..2 {
+            let diff = command[l] - st.rudder_rad.0[l];
+            if diff == 0.0 {
+                continue;
+            }
+            slope[l] = d[l].rudder_rate_rad_per_s.copysign(diff);
+            let t_reach = diff.abs() / d[l].rudder_rate_rad_per_s;
+            if t_reach < h {
+                h1[l] = t_reach;
+                h2[l] = h - t_reach;
+                split[l] = true;
+            }
+        }
+        rk4_phase2(&d2, &mut st, speed, F2(h1), F2(slope));
+        if split[0] || split[1] {
+            let mut second = st;
+            for ((rudder, &command), &split) in
+                second.rudder_rad.0.iter_mut().zip(&command).zip(&split)
+            {
+                if split {
+                    *rudder = command;
+                }
+            }
+            rk4_phase2(&d2, &mut second, speed, F2(h2), F2::splat(0.0));
+            for (l, &split) in split.iter().enumerate() {
+                if split {
+                    st.set_lane(l, &second.lane(l));
+                }
+            }
+        }
+    }
+    *sa = st.lane(0);
+    *sb = st.lane(1);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -447,6 +709,85 @@ mod tests {
         assert!(err < 0.5, "position error {err} m");
         let heading_err = (coarse.heading_rad - fine.heading_rad).abs();
         assert!(heading_err < 1e-4, "heading error {heading_err} rad");
+    }
+
+    /// The two-lane integrator gives bit-for-bit the results of two scalar calls, whatever the
+    /// mix of lanes: rudder at its command, ramping through the whole step, reaching it inside
+    /// the step (split phases), Norrbin or linear types, one or several sub-steps, and heading
+    /// increments beyond the series' range (library fallback).
+    #[test]
+    fn integrate_pair_is_bit_identical_to_integrate() {
+        let types = builtin_vessel_types();
+        let names: Vec<&String> = types.keys().collect();
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let bits = |s: &VesselState| {
+            [
+                s.x_m.to_bits(),
+                s.y_m.to_bits(),
+                s.heading_rad.to_bits(),
+                s.sin_psi.to_bits(),
+                s.cos_psi.to_bits(),
+                s.yaw_rate_rad_per_s.to_bits(),
+                s.rudder_rad.to_bits(),
+            ]
+        };
+        let mut splits = 0;
+        for case in 0..4000 {
+            let ta = &types[names[case % names.len()]];
+            let tb = &types[names[(case / names.len()) % names.len()]];
+            let (da, db) = (Dynamics::from_type(ta), Dynamics::from_type(tb));
+            let mut state = |d: &Dynamics| {
+                let mut s = VesselState::new(
+                    (next() - 0.5) * 1e4,
+                    (next() - 0.5) * 1e4,
+                    (next() - 0.5) * std::f64::consts::TAU,
+                );
+                s.yaw_rate_rad_per_s = (next() - 0.5) * 2.0 * d.max_yaw_rate_rad_per_s;
+                s.rudder_rad = match case % 3 {
+                    0 => 0.0,
+                    _ => (next() - 0.5) * 2.0 * d.max_rudder_rad,
+                };
+                s
+            };
+            let (mut a, mut b) = (state(&da), state(&db));
+            let actions = [-35.0, -15.0, 0.0, 15.0, 35.0];
+            let mut command = |s: &VesselState| {
+                if case % 5 == 0 {
+                    s.rudder_rad
+                } else {
+                    deg_to_rad(actions[(next() * 5.0) as usize % 5])
+                }
+            };
+            let (ca, cb) = (command(&a), command(&b));
+            let dt = [1.0, 5.0, 10.0, 40.0][case % 4];
+            let substeps = [1, 1, 2, 3][(case / 4) % 4];
+            let (mut ea, mut eb) = (a, b);
+            integrate(&da, &mut ea, ca, ta.service_speed_mps, dt, substeps);
+            integrate(&db, &mut eb, cb, tb.service_speed_mps, dt, substeps);
+            let h = dt / f64::from(substeps);
+            if (ca.clamp(-da.max_rudder_rad, da.max_rudder_rad) - a.rudder_rad).abs()
+                < da.rudder_rate_rad_per_s * h
+            {
+                splits += 1;
+            }
+            integrate_pair(
+                [&da, &db],
+                [&mut a, &mut b],
+                [ca, cb],
+                [ta.service_speed_mps, tb.service_speed_mps],
+                dt,
+                substeps,
+            );
+            assert_eq!(bits(&a), bits(&ea), "lane 0, case {case}");
+            assert_eq!(bits(&b), bits(&eb), "lane 1, case {case}");
+        }
+        assert!(splits > 500, "the split path must be exercised ({splits})");
     }
 
     #[test]

@@ -73,14 +73,15 @@ pub struct TrainOutcome {
     pub seconds: f64,
 }
 
+/// The trainer's counters, checkpointed as `trainer.json`.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
-struct Counters {
-    seed: u64,
-    updates: u64,
-    episodes: u64,
-    agent_steps: u64,
-    vessel_steps: u64,
-    stale_dropped: u64,
+pub struct Counters {
+    pub seed: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub agent_steps: u64,
+    pub vessel_steps: u64,
+    pub stale_dropped: u64,
 }
 
 /// The scheduler role shared by the workers of one process: leases never expire in process.
@@ -102,7 +103,7 @@ fn report_outcome(scheduler: &Mutex<Scheduler>, m: &MetaRollout) -> Result<(), T
     Ok(())
 }
 
-fn io_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
+pub(crate) fn io_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
     TrainError::Io {
         path: path.display().to_string(),
         message: e.to_string(),
@@ -125,6 +126,20 @@ fn write_checkpoint(
     scheduler: &Mutex<Scheduler>,
     counters: &Counters,
 ) -> Result<PathBuf, TrainError> {
+    let state = scheduler.lock().expect("scheduler lock").state();
+    write_checkpoint_with(out_dir, config, learner, Some(&state), counters)
+}
+
+/// Writes `out_dir/checkpoint/` atomically (a temporary directory renamed into place): the
+/// learner (weights and optimiser), the policy file, the trainer counters, the resolved config
+/// and, when given, the scheduler state (the distributed scheduler keeps its own state file).
+pub fn write_checkpoint_with(
+    out_dir: &Path,
+    config: &TrainConfig,
+    learner: &Learner,
+    scheduler_state: Option<&SchedulerState>,
+    counters: &Counters,
+) -> Result<PathBuf, TrainError> {
     let tmp = out_dir.join("checkpoint.tmp");
     let dst = out_dir.join("checkpoint");
     if tmp.exists() {
@@ -133,9 +148,10 @@ fn write_checkpoint(
     std::fs::create_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
     learner.save(&tmp)?;
     learner.weights()?.write_to(&tmp.join("policy.sacmrlw"))?;
-    let state = scheduler.lock().expect("scheduler lock").state();
-    let json = serde_json::to_string(&state).map_err(|e| io_err(&tmp, e))?;
-    std::fs::write(tmp.join("scheduler.json"), json).map_err(|e| io_err(&tmp, e))?;
+    if let Some(state) = scheduler_state {
+        let json = serde_json::to_string(state).map_err(|e| io_err(&tmp, e))?;
+        std::fs::write(tmp.join("scheduler.json"), json).map_err(|e| io_err(&tmp, e))?;
+    }
     std::fs::write(
         tmp.join("trainer.json"),
         serde_json::to_string_pretty(counters).map_err(|e| io_err(&tmp, e))?,
@@ -168,7 +184,8 @@ pub fn checkpoint_weights(path: &Path) -> Result<PolicyWeights, TrainError> {
     Ok(PolicyWeights::read_from(&file)?)
 }
 
-fn batch_progress(batch: &[MetaRollout]) -> (u64, f64, f64) {
+/// Episodes, collision rate of policy vessels and success rate of a batch.
+pub fn batch_progress(batch: &[MetaRollout]) -> (u64, f64, f64) {
     let (mut episodes, mut agent_eps, mut collisions, mut successes) = (0u64, 0u64, 0u64, 0u64);
     for m in batch {
         for ep in &m.episodes {
@@ -191,9 +208,11 @@ fn batch_progress(batch: &[MetaRollout]) -> (u64, f64, f64) {
     )
 }
 
-const CSV_HEADER: &str = "update,policy_version,episodes,agent_steps,vessel_steps,mean_return,collision_rate,success_rate,alpha,quantile,cvar,policy_loss,value_loss,entropy,approx_kl,clip_fraction,sgmra_loss,gate_loss,grad_norm,vessel_steps_per_sec,stale_dropped,cem_round\n";
+/// The header of `training.csv`.
+pub const CSV_HEADER: &str = "update,policy_version,episodes,agent_steps,vessel_steps,mean_return,collision_rate,success_rate,alpha,quantile,cvar,policy_loss,value_loss,entropy,approx_kl,clip_fraction,sgmra_loss,gate_loss,grad_norm,vessel_steps_per_sec,stale_dropped,cem_round\n";
 
-fn csv_row(p: &Progress) -> String {
+/// One row of `training.csv`.
+pub fn csv_row(p: &Progress) -> String {
     let s = &p.stats;
     format!(
         "{},{},{},{},{},{:.5},{:.5},{:.5},{:.4},{:.5},{:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.6},{:.6},{:.5},{:.1},{},{}\n",

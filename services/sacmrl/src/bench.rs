@@ -40,6 +40,36 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Trajectory transports on the same chunk stream: shared memory (iceoryx2) vs gRPC on
+    /// loopback; MB/s, chunks/s, latency and the receiver's cost per chunk.
+    Transport {
+        #[arg(long, default_value = "configs/train.toml")]
+        config: std::path::PathBuf,
+        /// Distinct meta-rollouts in the stream.
+        #[arg(long, default_value_t = 64)]
+        meta_rollouts: usize,
+        /// Times the stream is sent.
+        #[arg(long, default_value_t = 10)]
+        repeats: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The local cluster end to end: vessel-steps/s consumed by the learner with W workers.
+    Cluster {
+        #[arg(long, default_value = "configs/train.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value_t = 1)]
+        workers: usize,
+        /// shm or grpc.
+        #[arg(long, default_value = "shm")]
+        transport: String,
+        #[arg(long, default_value_t = 10.0)]
+        warmup_s: f64,
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Rollout throughput with pure-Rust inference: vessel-steps per second of one worker
     /// (batched environments + policy forward + trajectory recording), one thread.
     Rollout {
@@ -52,7 +82,7 @@ pub enum BenchCommand {
     },
 }
 
-fn worker_for(
+pub(crate) fn worker_for(
     config: &sacmrl_train::TrainConfig,
 ) -> Result<(
     sacmrl_rollout::RolloutWorker,
@@ -98,6 +128,20 @@ fn median(v: &mut [f64]) -> f64 {
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Transport {
+            config,
+            meta_rollouts,
+            repeats,
+            json,
+        } => crate::bench_net::transport(&config, meta_rollouts, repeats, json),
+        BenchCommand::Cluster {
+            config,
+            workers,
+            transport,
+            warmup_s,
+            seconds,
+            json,
+        } => crate::bench_net::cluster(&config, workers, &transport, warmup_s, seconds, json),
         BenchCommand::Learner {
             config,
             repeats,

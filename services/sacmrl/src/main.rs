@@ -1,11 +1,14 @@
-//! The `sacmrl` command-line tool: train, evaluate, simulate scenarios, sample scenario files,
-//! benchmark.
+//! The `sacmrl` command-line tool: train (a local cluster of processes, or in process),
+//! evaluate, simulate scenarios, sample scenario files, benchmark, and run or inspect the
+//! services of a distributed training (scheduler, learner, worker, status, scale).
 //!
 //! Thin by design: it parses arguments, loads files, calls the library crates and writes
 //! results. Errors are printed with their whole context chain and give exit code 1 (2 for
 //! usage errors, from clap).
 
 mod bench;
+mod bench_net;
+mod cluster;
 mod files;
 mod scenario_cmd;
 mod simulate;
@@ -40,6 +43,16 @@ enum Command {
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// The status of a running training (policy version, vessel-steps, workers, collision rate).
+    Status(cluster::StatusArgs),
+    /// Change the number of worker processes of a running `sacmrl train`.
+    Scale(cluster::ScaleArgs),
+    /// Run the scheduler service (TSHR task leases over gRPC).
+    Scheduler(sacmrl_scheduler_svc::SchedulerCli),
+    /// Run the learner service (trajectory ingest, updates, policy snapshots, Act).
+    Learner(sacmrl_learner_svc::LearnerCli),
+    /// Run one rollout worker against a scheduler and a learner.
+    Worker(sacmrl_rollout_worker::WorkerCli),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +61,7 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
@@ -56,6 +70,11 @@ fn main() -> ExitCode {
         Command::Train(args) => train_cmd::run_train(args),
         Command::Eval(args) => train_cmd::run_eval(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Status(args) => cluster::run_status(args),
+        Command::Scale(args) => cluster::run_scale(args),
+        Command::Scheduler(args) => sacmrl_scheduler_svc::run_cli(args),
+        Command::Learner(args) => sacmrl_learner_svc::run_cli(args),
+        Command::Worker(args) => sacmrl_rollout_worker::run_cli(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

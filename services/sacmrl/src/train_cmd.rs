@@ -38,6 +38,12 @@ pub struct TrainArgs {
     /// Skip the evaluation at the end.
     #[arg(long)]
     pub no_eval: bool,
+    /// Run the roles inside this process (threads; lockstep and bit-reproducible with
+    /// run.workers = 0) instead of the local cluster of processes.
+    #[arg(long)]
+    pub in_process: bool,
+    #[command(flatten)]
+    pub cluster: crate::cluster::ClusterArgs,
 }
 
 #[derive(Debug, Args)]
@@ -165,6 +171,64 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     if let Some(w) = args.workers {
         config.run.workers = w;
     }
+    let checkpoint_dir = if args.in_process {
+        train_in_process(&config, &args)?
+    } else {
+        if let Some(r) = &args.resume
+            && r.canonicalize().ok() != args.out.canonicalize().ok()
+        {
+            bail!(
+                "the local cluster resumes a run in its own directory: give --out {} --resume {}",
+                r.display(),
+                r.display()
+            );
+        }
+        if args.resume.is_none() && args.out.join("training.csv").exists() {
+            bail!(
+                "`{}` already holds a run: resume it (--resume {}) or choose another output directory",
+                args.out.display(),
+                args.out.display()
+            );
+        }
+        let n_workers = args.workers.unwrap_or(config.run.workers).max(1);
+        let pb = bar(config.run.updates);
+        let config_path = args
+            .config
+            .clone()
+            .unwrap_or_else(|| args.out.join("config.resolved.toml"));
+        let outcome = crate::cluster::run_cluster(
+            &config,
+            &config_path,
+            &args.out,
+            n_workers,
+            &args.cluster,
+            &pb,
+        )?;
+        pb.finish();
+        println!(
+            "trained {} updates in {:.0} s with {n_workers} worker process(es) over {} (seed {}); checkpoint {}",
+            outcome.updates,
+            outcome.seconds,
+            args.cluster.transport.label(),
+            config.seed,
+            outcome.checkpoint_dir.display()
+        );
+        if outcome.updates < config.run.updates {
+            println!(
+                "stopped before the end: continue with --out {0} --resume {0}",
+                args.out.display()
+            );
+            return Ok(());
+        }
+        outcome.checkpoint_dir
+    };
+    if args.no_eval {
+        return Ok(());
+    }
+    final_eval(&config, &args.out, &checkpoint_dir)
+}
+
+fn train_in_process(config: &TrainConfig, args: &TrainArgs) -> Result<PathBuf> {
     let pb = bar(config.run.updates);
     let mut sink = |p: &sacmrl_train::Progress| {
         pb.set_position(p.update);
@@ -178,7 +242,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             p.vessel_steps_per_sec
         ));
     };
-    let outcome = train(&config, &args.out, args.resume.as_deref(), &mut sink)?;
+    let outcome = train(config, &args.out, args.resume.as_deref(), &mut sink)?;
     pb.finish();
     println!(
         "trained {} updates in {:.0} s (seed {}); checkpoint {}",
@@ -187,9 +251,11 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         config.seed,
         outcome.checkpoint_dir.display()
     );
-    if args.no_eval {
-        return Ok(());
-    }
+    Ok(outcome.checkpoint_dir)
+}
+
+/// The evaluation that ends a training: the policy and goal-seeking on the same unseen maps.
+fn final_eval(config: &TrainConfig, out: &Path, checkpoint_dir: &Path) -> Result<()> {
     let generator = config
         .eval
         .generator
@@ -207,7 +273,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         config.eval.seed,
         &config.env,
     )?;
-    let weights = checkpoint_weights(&outcome.checkpoint_dir)?;
+    let weights = checkpoint_weights(checkpoint_dir)?;
     let policy = EvalController::Policy {
         weights: Box::new(weights),
         comm_range_m: config.worker.comm_range_m,
@@ -227,9 +293,9 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     );
     print_report(&report);
     print_report(&scripted);
-    write_eval(&args.out.join("eval"), &report, &records, 3)?;
+    write_eval(&out.join("eval"), &report, &records, 3)?;
     files::write_atomic(
-        &args.out.join("eval").join("eval-goal-seeking.json"),
+        &out.join("eval").join("eval-goal-seeking.json"),
         serde_json::to_string_pretty(&scripted)?.as_bytes(),
     )?;
     Ok(())

@@ -1,0 +1,199 @@
+//! What every sacmrl service process shares: logging set-up, the shutdown signal (SIGTERM and
+//! SIGINT, owned by tokio), the ready file a supervisor waits for, and client channels with the
+//! project's message-size limits.
+//!
+//! Design decisions:
+//! - A service binds its listener first (port 0 allowed) and only then writes its ready file
+//!   (JSON with the bound address and pid), atomically, so a supervisor never reads half a file
+//!   and never races for ports.
+//! - Shutdown is one `watch` channel: every task of a process sees the same signal.
+
+use std::net::SocketAddr;
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::Context as _;
+use serde::{Deserialize, Serialize};
+use tokio::sync::watch;
+
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`), with the role's name in each line.
+pub fn init_tracing(role: &'static str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .try_init();
+    tracing::debug!(role, "logging started");
+}
+
+/// Written by a service once it listens.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ReadyFile {
+    pub role: String,
+    pub addr: String,
+    pub pid: u32,
+}
+
+/// Writes `path` atomically (temporary file, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .with_context(|| format!("syncing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+/// Writes the ready file of `role` listening on `addr`.
+pub fn write_ready_file(path: &Path, role: &str, addr: SocketAddr) -> anyhow::Result<()> {
+    let ready = ReadyFile {
+        role: role.into(),
+        addr: addr.to_string(),
+        pid: std::process::id(),
+    };
+    write_atomic(path, serde_json::to_string(&ready)?.as_bytes())
+}
+
+/// Reads a ready file, waiting up to `timeout` for it to appear.
+pub fn wait_ready_file(path: &Path, timeout: Duration) -> anyhow::Result<ReadyFile> {
+    let start = std::time::Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(path)
+            && let Ok(r) = serde_json::from_str::<ReadyFile>(&text)
+        {
+            return Ok(r);
+        }
+        if start.elapsed() > timeout {
+            anyhow::bail!("{} did not appear within {:?}", path.display(), timeout);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A shutdown signal shared by all tasks of a process: `true` once SIGTERM or SIGINT arrived
+/// (or [`Shutdown::trigger`] was called).
+#[derive(Debug, Clone)]
+pub struct Shutdown {
+    tx: watch::Sender<bool>,
+    rx: watch::Receiver<bool>,
+}
+
+impl Default for Shutdown {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Shutdown {
+    pub fn new() -> Self {
+        let (tx, rx) = watch::channel(false);
+        Self { tx, rx }
+    }
+
+    /// Starts a task that triggers on SIGTERM or SIGINT. Needs a tokio runtime.
+    pub fn on_signals(&self) -> anyhow::Result<()> {
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut term = signal(SignalKind::terminate()).context("installing SIGTERM handler")?;
+        let mut int = signal(SignalKind::interrupt()).context("installing SIGINT handler")?;
+        let me = self.clone();
+        tokio::spawn(async move {
+            tokio::select! {
+                _ = term.recv() => tracing::info!("SIGTERM: shutting down"),
+                _ = int.recv() => tracing::info!("SIGINT: shutting down"),
+            }
+            me.trigger();
+        });
+        Ok(())
+    }
+
+    /// A shutdown triggered by SIGTERM or SIGINT, watched by a thread of its own (for processes
+    /// whose main thread is not inside a tokio runtime).
+    pub fn with_signal_thread() -> anyhow::Result<Self> {
+        let me = Self::new();
+        let s = me.clone();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::Builder::new()
+            .name("signals".into())
+            .spawn(move || {
+                let rt = match tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                {
+                    Ok(rt) => rt,
+                    Err(e) => {
+                        let _ = tx.send(Err(anyhow::anyhow!("signal runtime: {e}")));
+                        return;
+                    }
+                };
+                rt.block_on(async move {
+                    let r = s.on_signals();
+                    let ok = r.is_ok();
+                    let _ = tx.send(r);
+                    if ok {
+                        s.wait().await;
+                    }
+                });
+            })?;
+        rx.recv().context("signal thread")??;
+        Ok(me)
+    }
+
+    pub fn trigger(&self) {
+        let _ = self.tx.send(true);
+    }
+
+    pub fn is_triggered(&self) -> bool {
+        *self.rx.borrow()
+    }
+
+    /// Resolves once triggered.
+    pub async fn wait(&self) {
+        let mut rx = self.rx.clone();
+        let _ = rx.wait_for(|&v| v).await;
+    }
+}
+
+/// A lazily connecting channel to `addr` ("host:port" or a URI) with connect and request
+/// timeouts; it reconnects by itself after the server comes back.
+pub fn channel(addr: &str) -> anyhow::Result<tonic::transport::Channel> {
+    let uri = sacmrl_proto::net::endpoint_uri(addr);
+    let endpoint = tonic::transport::Endpoint::from_shared(uri.clone())
+        .with_context(|| format!("bad address `{addr}`"))?
+        .connect_timeout(Duration::from_secs(2))
+        .tcp_nodelay(true)
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_while_idle(true);
+    Ok(endpoint.connect_lazy())
+}
+
+/// Binds a TCP listener (port 0 picks a free port) and returns it with its address.
+pub async fn bind(addr: &str) -> anyhow::Result<(tokio::net::TcpListener, SocketAddr)> {
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("binding {addr}"))?;
+    let local = listener.local_addr()?;
+    Ok((listener, local))
+}
+
+/// The health service with `services` marked serving.
+pub async fn health_service(
+    services: &[&str],
+) -> tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health> {
+    let (reporter, server) = tonic_health::server::health_reporter();
+    for s in services {
+        reporter
+            .set_service_status(*s, tonic_health::ServingStatus::Serving)
+            .await;
+    }
+    reporter
+        .set_service_status("", tonic_health::ServingStatus::Serving)
+        .await;
+    server
+}

@@ -1,0 +1,328 @@
+//! The learner service: one bounded ingest queue fed by both transports (gRPC
+//! `PushTrajectories` from remote workers and external simulators; iceoryx2 shared memory from
+//! workers on this host), the inner actor-critic and outer SGMRA updates with tch, versioned
+//! policy snapshots (gRPC `WatchPolicy`/`GetPolicy` and a shared-memory policy service),
+//! checkpoints and resume, and batched inference (`Act`) with the pure-Rust network.
+//!
+//! Design decisions:
+//! - Three kinds of thread: the tokio runtime (gRPC), one shared-memory ingest thread (iceoryx2
+//!   objects stay on the thread that made them) and the training thread, which owns the tch
+//!   model. They meet in [`state::Shared`].
+//! - One admission gate ([`state::Shared::admit`]) for both transports: shapes and values
+//!   (`sacmrl_proto::meta_rollout_from_proto`), the policy version against the learner's (too
+//!   old or from the future), the task id against the scheduler's leases. A gRPC caller gets
+//!   the status; a shared-memory sample is counted and dropped. Nothing changes unless a whole
+//!   meta-rollout is admitted.
+//! - Backpressure: the queue is bounded; a full queue makes `admit` wait, which stalls gRPC
+//!   streams (HTTP/2 flow control) and the shared-memory thread (whose subscriber buffer then
+//!   fills, and workers' sends wait). Nothing is dropped for being late except by the
+//!   documented staleness rule.
+//! - A restarted learner resumes from `out/checkpoint/` (weights, optimiser, counters); its
+//!   policy version may be lower than what workers last saw; they take what it publishes.
+
+pub mod service;
+pub mod state;
+pub mod train_loop;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use anyhow::Context as _;
+use prost::Message as _;
+
+use sacmrl_proto::v1;
+use sacmrl_proto::v1::learner_server::LearnerServer;
+use sacmrl_proto::v1::scheduler_client::SchedulerClient;
+use sacmrl_runtime::Shutdown;
+use sacmrl_train::TrainConfig;
+
+use crate::state::{Shared, SharedSettings, Snapshot, Transport};
+
+/// Command-line arguments of the learner (`sacmrl learner` and `sacmrl-learner`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct LearnerCli {
+    /// Training config (TOML; `base` followed).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Run directory: training.csv and checkpoint/ (resumed from when present).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Address to listen on (port 0 picks a free port).
+    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_LEARNER_ADDR)]
+    pub listen: String,
+    /// The scheduler's address (task ids of pushed trajectories are checked there).
+    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
+    pub scheduler: String,
+    /// Run id (names the shared-memory services).
+    #[arg(long, default_value = "default")]
+    pub run_id: String,
+    /// Serve shared-memory workers on this host (iceoryx2).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub shm: bool,
+    /// Most shared-memory workers at once.
+    #[arg(long, default_value_t = 64)]
+    pub max_workers: usize,
+    /// A worker not heard from for this long no longer counts as connected.
+    #[arg(long, default_value_t = 10_000)]
+    pub worker_timeout_ms: u64,
+    /// Overrides run.updates.
+    #[arg(long)]
+    pub updates: Option<u64>,
+    /// Write `{"role","addr","pid"}` here once listening.
+    #[arg(long)]
+    pub ready_file: Option<PathBuf>,
+}
+
+/// Largest encoded trajectory message accepted (one chunk).
+pub const MAX_TRAJECTORY_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
+
+/// The limits a pushed meta-rollout is held to, from the config.
+pub fn expectations(config: &TrainConfig) -> anyhow::Result<sacmrl_proto::Expect> {
+    let generator = sacmrl_sim::generators::by_name(&config.task.generator)?;
+    let steps = config.task.episodes_per_task as usize * config.env.max_steps as usize;
+    let chunk = config.worker.chunk_steps;
+    Ok(sacmrl_proto::Expect {
+        obs_dim: config.env.obs_dim(),
+        hidden: config.model.gru_hidden,
+        max_vessels: generator.max_vessels(),
+        max_chunks: steps.div_ceil(chunk).max(1) * 4,
+        max_chunk_steps: chunk.max(256),
+    })
+}
+
+/// Runs the learner until training finished and `shutdown` fired.
+pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
+    let mut config = TrainConfig::load(&cli.config)
+        .with_context(|| format!("loading {}", cli.config.display()))?;
+    if let Some(u) = cli.updates {
+        config.run.updates = u;
+    }
+    std::fs::create_dir_all(&cli.out).with_context(|| format!("creating {}", cli.out.display()))?;
+    std::fs::write(
+        cli.out.join("config.resolved.toml"),
+        config.to_toml_string(),
+    )?;
+    let expect = expectations(&config)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+
+    // The training thread builds (or restores) the tch learner and hands back the first snapshot.
+    let (first_tx, first_rx) =
+        std::sync::mpsc::channel::<anyhow::Result<(Snapshot, u64, [u64; 3])>>();
+    let (shared_tx, shared_rx) =
+        std::sync::mpsc::channel::<(Arc<Shared>, tokio::sync::mpsc::Receiver<state::Ingested>)>();
+    let train_config = config.clone();
+    let out_dir = cli.out.clone();
+    let handle = rt.handle().clone();
+    let shm_cfg = cli.shm.then(|| {
+        let mut c = sacmrl_shm::ShmConfig::new(&cli.run_id, cli.max_workers);
+        c.initial_trajectory_bytes = c.initial_trajectory_bytes.max(1 << 20);
+        c
+    });
+    let shm_for_train = shm_cfg.clone();
+    let trainer =
+        std::thread::Builder::new()
+            .name("train".into())
+            .spawn(move || -> anyhow::Result<()> {
+                let restored = match train_loop::restore(&train_config, &out_dir) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        let _ = first_tx.send(Err(anyhow::anyhow!("{e:#}")));
+                        return Err(e);
+                    }
+                };
+                if let Some(dir) = &restored.resumed_from {
+                    tracing::info!(
+                        version = restored.learner.policy_version(),
+                        updates = restored.counters.updates,
+                        "resumed from {}",
+                        dir.display()
+                    );
+                }
+                let weights = restored.learner.weights()?;
+                let c = &restored.counters;
+                let _ = first_tx.send(Ok((
+                    Snapshot::new(&weights, c.updates)?,
+                    c.updates,
+                    [c.vessel_steps, c.agent_steps, c.episodes],
+                )));
+                let (shared, rx) = shared_rx.recv().context("learner start-up")?;
+                let mut publisher = match &shm_for_train {
+                    Some(cfg) => Some(sacmrl_shm::PolicyPublisher::open(cfg)?),
+                    None => None,
+                };
+                if let Some(p) = publisher.as_mut() {
+                    p.publish(
+                        &shared
+                            .snapshot(0)
+                            .expect("first snapshot")
+                            .proto
+                            .encode_to_vec(),
+                    )?;
+                }
+                let result = train_loop::run(
+                    &train_config,
+                    &out_dir,
+                    restored,
+                    shared.clone(),
+                    rx,
+                    handle,
+                    |snap| {
+                        if let Some(p) = publisher.as_mut()
+                            && let Err(e) = p.publish(&snap.proto.encode_to_vec())
+                        {
+                            tracing::warn!("publishing the policy over shared memory: {e}");
+                        }
+                    },
+                );
+                if let Err(e) = &result {
+                    tracing::error!("training stopped: {e:#}");
+                }
+                result
+            })?;
+    let (first, updates, [vessel_steps, agent_steps, episodes]) =
+        first_rx.recv().context("learner start-up")??;
+    let _enter = rt.enter();
+    let scheduler = SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler)?)
+        .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    let (shared, rx) = Shared::new(
+        SharedSettings {
+            run_id: cli.run_id.clone(),
+            expect,
+            max_policy_lag: config.learner.max_policy_lag,
+            max_message_bytes: MAX_TRAJECTORY_MESSAGE_BYTES,
+            max_rollout_bytes: 256 * 1024 * 1024,
+            queue_capacity: config.run.queue_capacity,
+            worker_timeout: Duration::from_millis(cli.worker_timeout_ms),
+            retain_snapshots: 16,
+        },
+        Arc::new(first),
+        scheduler,
+        config.run.updates,
+    );
+    shared.restore_counters(vessel_steps, agent_steps, episodes);
+    {
+        let mut p = shared.progress.lock().expect("progress lock");
+        p.updates = updates;
+        p.finished = updates >= config.run.updates;
+    }
+    shared_tx
+        .send((shared.clone(), rx))
+        .map_err(|_| anyhow::anyhow!("the training thread stopped at start-up"))?;
+
+    let shm_thread = match shm_cfg {
+        Some(cfg) => Some(spawn_shm_ingest(
+            cfg,
+            shared.clone(),
+            rt.handle().clone(),
+            shutdown.clone(),
+        )?),
+        None => None,
+    };
+
+    let served = rt.block_on(serve(&cli, shared.clone(), shutdown.clone()));
+    shared.stopping.store(true, Ordering::Relaxed);
+    if let Some(t) = shm_thread {
+        let _ = t.join();
+    }
+    let trained = trainer
+        .join()
+        .map_err(|_| anyhow::anyhow!("the training thread panicked"))?;
+    served?;
+    trained
+}
+
+async fn serve(cli: &LearnerCli, shared: Arc<Shared>, shutdown: Shutdown) -> anyhow::Result<()> {
+    let (listener, addr): (_, SocketAddr) = sacmrl_runtime::bind(&cli.listen).await?;
+    if let Some(path) = &cli.ready_file {
+        sacmrl_runtime::write_ready_file(path, "learner", addr)?;
+    }
+    tracing::info!(%addr, run_id = %cli.run_id, shm = cli.shm, "learner listening");
+    let health = sacmrl_runtime::health_service(&["sacmrl.v1.Learner"]).await;
+    let api = LearnerServer::new(service::LearnerService { shared })
+        .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(sacmrl_proto::net::reflection_service())
+        .add_service(api)
+        .serve_with_incoming_shutdown(
+            tokio_stream::wrappers::TcpListenerStream::new(listener),
+            async move { shutdown.wait().await },
+        )
+        .await
+        .context("learner server")
+}
+
+/// The shared-memory ingest thread: receives whole meta-rollouts (one sample each), decodes
+/// them in place and passes them through the same gate as gRPC; cleans up dead workers'
+/// resources every few seconds.
+fn spawn_shm_ingest(
+    cfg: sacmrl_shm::ShmConfig,
+    shared: Arc<Shared>,
+    handle: tokio::runtime::Handle,
+    shutdown: Shutdown,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    Ok(std::thread::Builder::new()
+        .name("shm-ingest".into())
+        .spawn(move || {
+            let mut rx = match sacmrl_shm::TrajectoryReceiver::open(&cfg) {
+                Ok(r) => r,
+                Err(e) => {
+                    tracing::error!("opening the shared-memory trajectory service: {e}");
+                    return;
+                }
+            };
+            let mut last_cleanup = std::time::Instant::now();
+            while !shutdown.is_triggered() && !shared.stopping.load(Ordering::Relaxed) {
+                let got = rx.try_recv(|bytes| (v1::MetaRolloutBundle::decode(bytes), bytes.len()));
+                match got {
+                    Ok(Some((Ok(bundle), len))) => {
+                        let Some(header) = bundle.header else {
+                            shared.count_rejected("missing");
+                            continue;
+                        };
+                        if let Err(status) = handle.block_on(shared.admit(
+                            header,
+                            bundle.chunks,
+                            Transport::Shm,
+                            len,
+                        )) {
+                            tracing::debug!(
+                                "shared-memory meta-rollout rejected: {}",
+                                status.message()
+                            );
+                        }
+                    }
+                    Ok(Some((Err(e), _))) => {
+                        shared.count_rejected("decode");
+                        tracing::warn!("undecodable shared-memory sample: {e}");
+                    }
+                    Ok(None) => std::thread::sleep(Duration::from_micros(200)),
+                    Err(e) => {
+                        tracing::warn!("shared-memory receive: {e}");
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                }
+                if last_cleanup.elapsed() > Duration::from_secs(5) {
+                    last_cleanup = std::time::Instant::now();
+                    match sacmrl_shm::cleanup_dead_nodes() {
+                        Ok(0) => {}
+                        Ok(n) => tracing::info!(nodes = n, "cleaned up dead shared-memory nodes"),
+                        Err(e) => tracing::warn!("cleaning up dead nodes: {e}"),
+                    }
+                }
+            }
+        })?)
+}
+
+/// Runs the learner process until SIGTERM/SIGINT.
+pub fn run_cli(cli: LearnerCli) -> anyhow::Result<()> {
+    let shutdown = Shutdown::with_signal_thread()?;
+    run(cli, shutdown)
+}

@@ -1,0 +1,18 @@
+//! `sacmrl-learner`: the learner service on its own (the same as `sacmrl learner`).
+
+use clap::Parser;
+
+#[derive(Debug, Parser)]
+#[command(name = "sacmrl-learner", version, about = "The sacmrl learner service")]
+struct Cli {
+    #[command(flatten)]
+    args: sacmrl_learner_svc::LearnerCli,
+}
+
+fn main() {
+    sacmrl_runtime::init_tracing("learner");
+    if let Err(e) = sacmrl_learner_svc::run_cli(Cli::parse().args) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

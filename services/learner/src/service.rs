@@ -1,0 +1,275 @@
+//! The `sacmrl.v1.Learner` gRPC API.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use prost::Message as _;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status, Streaming};
+
+use sacmrl_infer::{StepInputs, StepOutputs, greedy_action, sample_action};
+use sacmrl_proto::v1;
+use sacmrl_proto::v1::learner_server::Learner as LearnerApi;
+use sacmrl_proto::v1::trajectory_message::Kind;
+
+use crate::state::{Shared, Transport};
+
+/// Most slots (environments × vessels) one `Act` call may ask for.
+pub const MAX_ACT_SLOTS: usize = 8192;
+
+/// The gRPC service over the shared learner state.
+#[derive(Debug, Clone)]
+pub struct LearnerService {
+    pub shared: Arc<Shared>,
+}
+
+type SnapshotStream = Pin<Box<dyn Stream<Item = Result<v1::PolicySnapshot, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl LearnerApi for LearnerService {
+    async fn push_trajectories(
+        &self,
+        request: Request<Streaming<v1::TrajectoryMessage>>,
+    ) -> Result<Response<v1::PushReply>, Status> {
+        let shared = &self.shared;
+        let mut stream = request.into_inner();
+        let mut header: Option<v1::MetaRolloutHeader> = None;
+        let mut chunks = Vec::new();
+        let mut bytes = 0usize;
+        while let Some(msg) = stream.message().await? {
+            let len = msg.encoded_len();
+            if len > shared.max_message_bytes {
+                shared.count_rejected("too_large");
+                return Err(Status::resource_exhausted(format!(
+                    "a trajectory message of {len} bytes is over the limit of {} bytes: send \
+                     smaller chunks",
+                    shared.max_message_bytes
+                )));
+            }
+            bytes += len;
+            if bytes > shared.max_rollout_bytes {
+                shared.count_rejected("too_large");
+                return Err(Status::resource_exhausted(format!(
+                    "the meta-rollout is over {} bytes",
+                    shared.max_rollout_bytes
+                )));
+            }
+            match (msg.kind, &header) {
+                (Some(Kind::Header(h)), None) => {
+                    if h.n_chunks as usize > shared.expect.max_chunks {
+                        shared.count_rejected("too_large");
+                        return Err(Status::resource_exhausted(format!(
+                            "n_chunks {} is over the limit of {}",
+                            h.n_chunks, shared.expect.max_chunks
+                        )));
+                    }
+                    header = Some(h);
+                }
+                (Some(Kind::Header(_)), Some(_)) => {
+                    shared.count_rejected("inconsistent");
+                    return Err(Status::invalid_argument(
+                        "a second header in one PushTrajectories call: one meta-rollout per call",
+                    ));
+                }
+                (Some(Kind::Chunk(_)), None) => {
+                    shared.count_rejected("inconsistent");
+                    return Err(Status::invalid_argument(
+                        "a chunk before the header: the header comes first",
+                    ));
+                }
+                (Some(Kind::Chunk(c)), Some(h)) => {
+                    if chunks.len() >= h.n_chunks as usize {
+                        shared.count_rejected("inconsistent");
+                        return Err(Status::invalid_argument(format!(
+                            "more chunks than the header's n_chunks {}",
+                            h.n_chunks
+                        )));
+                    }
+                    chunks.push(c);
+                }
+                (None, _) => {
+                    shared.count_rejected("missing");
+                    return Err(Status::invalid_argument("a TrajectoryMessage without kind"));
+                }
+            }
+        }
+        let Some(header) = header else {
+            shared.count_rejected("missing");
+            return Err(Status::invalid_argument(
+                "no header: the call carried no meta-rollout",
+            ));
+        };
+        let version = shared.admit(header, chunks, Transport::Grpc, bytes).await?;
+        Ok(Response::new(v1::PushReply {
+            policy_version: version,
+            ingest_queue_depth: (shared.queue_capacity - shared.ingest_tx.capacity()) as u32,
+        }))
+    }
+
+    type WatchPolicyStream = SnapshotStream;
+
+    async fn watch_policy(
+        &self,
+        request: Request<v1::WatchPolicyRequest>,
+    ) -> Result<Response<Self::WatchPolicyStream>, Status> {
+        let after = request.into_inner().after_version;
+        let mut rx = self.shared.policy_tx.subscribe();
+        let (tx, out) = tokio::sync::mpsc::channel(2);
+        tokio::spawn(async move {
+            let mut last = after;
+            loop {
+                let snap = rx.borrow_and_update().clone();
+                if snap.proto.policy_version != last {
+                    last = snap.proto.policy_version;
+                    if tx.send(Ok(snap.proto.clone())).await.is_err() {
+                        return;
+                    }
+                }
+                if rx.changed().await.is_err() {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(out),
+        )))
+    }
+
+    async fn get_policy(
+        &self,
+        request: Request<v1::GetPolicyRequest>,
+    ) -> Result<Response<v1::PolicySnapshot>, Status> {
+        let v = request.into_inner().policy_version;
+        match self.shared.snapshot(v) {
+            Some(s) => Ok(Response::new(s.proto.clone())),
+            None => Err(Status::not_found(format!(
+                "policy version {v} is not retained (newest: {})",
+                self.shared.policy_version()
+            ))),
+        }
+    }
+
+    async fn act(
+        &self,
+        request: Request<v1::ActRequest>,
+    ) -> Result<Response<v1::ActReply>, Status> {
+        let req = request.into_inner();
+        let shared = self.shared.clone();
+        tokio::task::spawn_blocking(move || act(&shared, req))
+            .await
+            .map_err(|e| Status::internal(e.to_string()))?
+            .map(Response::new)
+    }
+
+    async fn get_status(
+        &self,
+        _request: Request<v1::GetStatusRequest>,
+    ) -> Result<Response<v1::TrainingStatus>, Status> {
+        Ok(Response::new(self.shared.status()))
+    }
+
+    async fn heartbeat(
+        &self,
+        request: Request<v1::WorkerHeartbeat>,
+    ) -> Result<Response<v1::HeartbeatReply>, Status> {
+        let hb = request.into_inner();
+        if hb.worker_id.is_empty() || hb.worker_id.len() > 128 {
+            return Err(Status::invalid_argument("worker_id must be 1 to 128 bytes"));
+        }
+        self.shared.heartbeat(&hb);
+        Ok(Response::new(v1::HeartbeatReply {
+            policy_version: self.shared.policy_version(),
+        }))
+    }
+}
+
+fn act(shared: &Shared, req: v1::ActRequest) -> Result<v1::ActReply, Status> {
+    let snap = shared.snapshot(req.policy_version).ok_or_else(|| {
+        Status::not_found(format!(
+            "policy version {} is not retained (newest: {})",
+            req.policy_version,
+            shared.policy_version()
+        ))
+    })?;
+    let cfg = snap.policy.config().clone();
+    let (e, v) = (req.n_envs as usize, req.n_vessels as usize);
+    if e == 0 || v == 0 {
+        return Err(Status::invalid_argument("n_envs and n_vessels must be ≥ 1"));
+    }
+    if e * v > MAX_ACT_SLOTS {
+        shared.count_rejected("too_large");
+        return Err(Status::resource_exhausted(format!(
+            "{} slots is over the limit of {MAX_ACT_SLOTS} per Act call",
+            e * v
+        )));
+    }
+    let bad = |err: sacmrl_proto::WireError| {
+        shared.count_rejected(err.reason());
+        err.to_status()
+    };
+    let obs = sacmrl_proto::read_f32(req.obs.as_ref(), "obs", &[e, v, cfg.obs_dim]).map_err(bad)?;
+    let prev_action =
+        sacmrl_proto::read_i64(req.prev_action.as_ref(), "prev_action", &[e, v]).map_err(bad)?;
+    if let Some(a) = prev_action
+        .iter()
+        .find(|&&a| !(-1..cfg.n_actions as i64).contains(&a))
+    {
+        shared.count_rejected("out_of_range");
+        return Err(Status::invalid_argument(format!(
+            "prev_action {a} is outside -1..{}",
+            cfg.n_actions
+        )));
+    }
+    let prev_reward =
+        sacmrl_proto::read_f32(req.prev_reward.as_ref(), "prev_reward", &[e, v]).map_err(bad)?;
+    let prev_done =
+        sacmrl_proto::read_f32(req.prev_done.as_ref(), "prev_done", &[e, v]).map_err(bad)?;
+    let comm_mask = match &req.comm_mask {
+        None => vec![0.0; e * v * v],
+        Some(t) => sacmrl_proto::read_f32(Some(t), "comm_mask", &[e, v, v]).map_err(bad)?,
+    };
+    let h = match &req.h {
+        None => vec![0.0; e * v * cfg.gru_hidden],
+        Some(t) => sacmrl_proto::read_f32(Some(t), "h", &[e, v, cfg.gru_hidden]).map_err(bad)?,
+    };
+    let inputs = StepInputs {
+        n_envs: e,
+        n_vessels: v,
+        obs: &obs,
+        prev_action: &prev_action,
+        prev_reward: &prev_reward,
+        prev_done: &prev_done,
+        comm_mask: &comm_mask,
+    };
+    let mut out = StepOutputs::new();
+    snap.policy
+        .forward_step(&inputs, &h, &mut out)
+        .map_err(|err| Status::invalid_argument(err.to_string()))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(req.seed);
+    let n = cfg.n_actions;
+    let mut action = Vec::with_capacity(e * v);
+    let mut log_prob = Vec::with_capacity(e * v);
+    for slot in 0..e * v {
+        let logits = &out.logits()[slot * n..(slot + 1) * n];
+        let (a, lp) = if req.greedy {
+            greedy_action(logits)
+        } else {
+            sample_action(logits, &mut rng)
+        };
+        action.push(a as i64);
+        log_prob.push(lp);
+    }
+    Ok(v1::ActReply {
+        policy_version: snap.proto.policy_version,
+        action: Some(sacmrl_proto::i64_tensor(&[e, v], &action)),
+        log_prob: Some(sacmrl_proto::f32_tensor(&[e, v], &log_prob)),
+        value: Some(sacmrl_proto::f32_tensor(&[e, v], out.value())),
+        logits: Some(sacmrl_proto::f32_tensor(&[e, v, n], out.logits())),
+        h_next: Some(sacmrl_proto::f32_tensor(
+            &[e, v, cfg.gru_hidden],
+            out.h_next(),
+        )),
+    })
+}

@@ -1,0 +1,654 @@
+//! `sacmrl train` (the local training cluster), `sacmrl status` and `sacmrl scale`.
+//!
+//! `sacmrl train` is a supervisor: it starts the scheduler, the learner and N rollout workers
+//! as child processes of this same binary on this host (workers over shared memory), draws the
+//! progress bar from the learner's status, serves the `sacmrl.v1.Control` API through which
+//! `sacmrl scale` changes the worker count, and stops everything in order when training is
+//! done (workers first, so their last leases are abandoned cleanly; then the learner; then the
+//! scheduler, which saves its state). It records where everything listens in
+//! `<out>/cluster.json` and in a discovery file under the temporary directory, which is how
+//! `sacmrl status` and `sacmrl scale` find a local training without addresses.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde::{Deserialize, Serialize};
+use tonic::{Request, Response, Status};
+
+use sacmrl_proto::v1;
+use sacmrl_proto::v1::control_server::{Control, ControlServer};
+use sacmrl_proto::v1::learner_client::LearnerClient;
+use sacmrl_train::TrainConfig;
+
+/// Where a local training listens; `<out>/cluster.json` and the discovery file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ClusterFile {
+    pub run_id: String,
+    pub supervisor_pid: u32,
+    pub scheduler_addr: String,
+    pub learner_addr: String,
+    pub control_addr: String,
+    pub out_dir: String,
+    pub seed: u64,
+    pub started_unix_ms: u64,
+}
+
+/// The directory of discovery files (one per running local training).
+pub fn discovery_dir() -> PathBuf {
+    std::env::temp_dir().join("sacmrl")
+}
+
+fn pid_alive(pid: u32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
+}
+
+/// The newest local training whose supervisor is alive.
+pub fn discover() -> Option<ClusterFile> {
+    let mut found: Vec<ClusterFile> = std::fs::read_dir(discovery_dir())
+        .ok()?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| std::fs::read_to_string(e.path()).ok())
+        .filter_map(|t| serde_json::from_str::<ClusterFile>(&t).ok())
+        .filter(|c| pid_alive(c.supervisor_pid))
+        .collect();
+    found.sort_by_key(|c| c.started_unix_ms);
+    found.pop()
+}
+
+/// Flags of the local cluster (part of `sacmrl train`).
+#[derive(Debug, Clone, Args)]
+pub struct ClusterArgs {
+    /// Scheduler listen address (port 0 picks a free port).
+    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
+    pub scheduler_listen: String,
+    /// Learner listen address.
+    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_LEARNER_ADDR)]
+    pub learner_listen: String,
+    /// Control (scale) listen address.
+    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_CONTROL_ADDR)]
+    pub control_listen: String,
+    /// Worker transport: shm (default) or grpc.
+    #[arg(long, value_enum, default_value_t = sacmrl_rollout_worker::TransportKind::Shm)]
+    pub transport: sacmrl_rollout_worker::TransportKind,
+    /// Lease duration of the scheduler in milliseconds.
+    #[arg(long, default_value_t = 60_000)]
+    pub lease_ms: u64,
+    /// Environments per worker (default: the config's worker.n_envs).
+    #[arg(long)]
+    pub n_envs: Option<usize>,
+}
+
+/// The worker processes of a local training.
+struct Workers {
+    exe: PathBuf,
+    scheduler: String,
+    learner: String,
+    transport: sacmrl_rollout_worker::TransportKind,
+    n_envs: Option<usize>,
+    log_dir: PathBuf,
+    next_index: usize,
+    children: Vec<(String, Child)>,
+}
+
+fn terminate(child: &mut Child) {
+    let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+    let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+}
+
+fn wait_or_kill(child: &mut Child, timeout: Duration) {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+fn log_file(dir: &Path, name: &str) -> Result<std::fs::File> {
+    std::fs::create_dir_all(dir)?;
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join(format!("{name}.log")))
+        .with_context(|| format!("opening {}/{name}.log", dir.display()))
+}
+
+impl Workers {
+    fn spawn_one(&mut self) -> Result<()> {
+        let id = format!("w{}", self.next_index);
+        self.next_index += 1;
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("worker")
+            .args(["--scheduler", &self.scheduler])
+            .args(["--learner", &self.learner])
+            .args(["--transport", self.transport.label()])
+            .args(["--worker-id", &id]);
+        if let Some(n) = self.n_envs {
+            cmd.args(["--n-envs", &n.to_string()]);
+        }
+        let log = log_file(&self.log_dir, &format!("worker-{id}"))?;
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .context("starting a worker process")?;
+        tracing::debug!(worker = %id, pid = child.id(), "worker started");
+        self.children.push((id, child));
+        Ok(())
+    }
+
+    /// Reaps exited workers (a crashed worker is replaced).
+    fn reap(&mut self) -> Result<()> {
+        let mut crashed = 0;
+        self.children.retain_mut(|(id, c)| match c.try_wait() {
+            Ok(Some(status)) => {
+                tracing::warn!(worker = %id, %status, "worker exited; starting a replacement");
+                crashed += 1;
+                false
+            }
+            _ => true,
+        });
+        for _ in 0..crashed {
+            self.spawn_one()?;
+        }
+        Ok(())
+    }
+
+    fn scale(&mut self, n: usize) -> Result<usize> {
+        let before = self.children.len();
+        while self.children.len() < n {
+            self.spawn_one()?;
+        }
+        let mut stopping = Vec::new();
+        while self.children.len() > n {
+            let (id, mut c) = self.children.pop().expect("non-empty");
+            terminate(&mut c);
+            stopping.push((id, c));
+        }
+        // Stopped workers finish their pushes and abandon their leases in the background.
+        if !stopping.is_empty() {
+            std::thread::spawn(move || {
+                for (_, mut c) in stopping {
+                    wait_or_kill(&mut c, Duration::from_secs(20));
+                }
+            });
+        }
+        Ok(before)
+    }
+
+    fn stop_all(&mut self) {
+        for (_, c) in &mut self.children {
+            terminate(c);
+        }
+        for (_, c) in &mut self.children {
+            wait_or_kill(c, Duration::from_secs(20));
+        }
+        self.children.clear();
+    }
+}
+
+#[derive(Clone)]
+struct ControlService {
+    workers: Arc<Mutex<Workers>>,
+    info: Arc<ClusterFile>,
+    transport: &'static str,
+}
+
+#[tonic::async_trait]
+impl Control for ControlService {
+    async fn scale(
+        &self,
+        req: Request<v1::ScaleRequest>,
+    ) -> Result<Response<v1::ScaleReply>, Status> {
+        let n = req.into_inner().workers as usize;
+        if n > 256 {
+            return Err(Status::invalid_argument(format!("{n} workers is over 256")));
+        }
+        let mut w = self.workers.lock().expect("workers lock");
+        let before = w.scale(n).map_err(|e| Status::internal(format!("{e:#}")))?;
+        tracing::info!(from = before, to = n, "scaled the workers");
+        Ok(Response::new(v1::ScaleReply {
+            previous: before as u32,
+            workers: n as u32,
+        }))
+    }
+
+    async fn get_cluster(
+        &self,
+        _req: Request<v1::GetClusterRequest>,
+    ) -> Result<Response<v1::ClusterInfo>, Status> {
+        let w = self.workers.lock().expect("workers lock");
+        Ok(Response::new(v1::ClusterInfo {
+            run_id: self.info.run_id.clone(),
+            scheduler_addr: self.info.scheduler_addr.clone(),
+            learner_addr: self.info.learner_addr.clone(),
+            control_addr: self.info.control_addr.clone(),
+            workers: w.children.len() as u32,
+            worker_pids: w.children.iter().map(|(_, c)| c.id()).collect(),
+            transport: self.transport.into(),
+            out_dir: self.info.out_dir.clone(),
+        }))
+    }
+}
+
+/// A child service process and its ready file.
+struct Service {
+    name: &'static str,
+    child: Child,
+}
+
+fn start_service(
+    exe: &Path,
+    name: &'static str,
+    args: &[String],
+    ready: &Path,
+    log_dir: &Path,
+) -> Result<(Service, String)> {
+    let _ = std::fs::remove_file(ready);
+    let log = log_file(log_dir, name)?;
+    let mut child = Command::new(exe)
+        .arg(name)
+        .args(args)
+        .arg("--ready-file")
+        .arg(ready)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting the {name}"))?;
+    let start = Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(ready)
+            && let Ok(r) = serde_json::from_str::<sacmrl_runtime::ReadyFile>(&text)
+        {
+            return Ok((Service { name, child }, r.addr));
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            bail!(
+                "the {name} exited at start ({status}); see {}/{name}.log",
+                log_dir.display()
+            );
+        }
+        if start.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            bail!(
+                "the {name} did not start within 120 s; see {}/{name}.log",
+                log_dir.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// What a finished local training leaves.
+#[derive(Debug)]
+pub struct ClusterOutcome {
+    pub checkpoint_dir: PathBuf,
+    pub updates: u64,
+    pub seconds: f64,
+}
+
+fn status_line(s: &v1::TrainingStatus) -> String {
+    format!(
+        "v{}  workers {}  episodes {}  collisions {:.0}%  success {:.0}%  {:.0} vessel-steps/s",
+        s.policy_version,
+        s.workers,
+        s.episodes,
+        100.0 * s.collision_rate,
+        100.0 * s.success_rate,
+        s.vessel_steps_per_sec
+    )
+}
+
+/// Runs a local training cluster with `n_workers` worker processes until `config.run.updates`.
+pub fn run_cluster(
+    config: &TrainConfig,
+    config_path: &Path,
+    out: &Path,
+    n_workers: usize,
+    args: &ClusterArgs,
+    pb: &indicatif::ProgressBar,
+) -> Result<ClusterOutcome> {
+    let started = Instant::now();
+    let exe = std::env::current_exe().context("finding the sacmrl binary")?;
+    crate::files::create_dir(out)?;
+    let resolved = out.join("config.resolved.toml");
+    std::fs::write(&resolved, config.to_toml_string())
+        .with_context(|| format!("writing {}", resolved.display()))?;
+    let _ = config_path;
+    let log_dir = out.join("logs");
+    let run_id = format!(
+        "{}-{}-{}",
+        config
+            .name
+            .replace(|c: char| !c.is_ascii_alphanumeric(), "-"),
+        sacmrl_proto::net::unix_ms(),
+        std::process::id()
+    );
+    let cfg = resolved.display().to_string();
+    let (mut scheduler, scheduler_addr) = start_service(
+        &exe,
+        "scheduler",
+        &[
+            "--config".into(),
+            cfg.clone(),
+            "--listen".into(),
+            args.scheduler_listen.clone(),
+            "--state-file".into(),
+            out.join("scheduler-state.json").display().to_string(),
+            "--run-id".into(),
+            run_id.clone(),
+            "--lease-ms".into(),
+            args.lease_ms.to_string(),
+        ],
+        &out.join(".scheduler.ready"),
+        &log_dir,
+    )?;
+    let learner_started = start_service(
+        &exe,
+        "learner",
+        &[
+            "--config".into(),
+            cfg.clone(),
+            "--out".into(),
+            out.display().to_string(),
+            "--listen".into(),
+            args.learner_listen.clone(),
+            "--scheduler".into(),
+            scheduler_addr.clone(),
+            "--run-id".into(),
+            run_id.clone(),
+            "--shm".into(),
+            (args.transport == sacmrl_rollout_worker::TransportKind::Shm).to_string(),
+        ],
+        &out.join(".learner.ready"),
+        &log_dir,
+    );
+    let (mut learner, learner_addr) = match learner_started {
+        Ok(x) => x,
+        Err(e) => {
+            terminate(&mut scheduler.child);
+            wait_or_kill(&mut scheduler.child, Duration::from_secs(10));
+            return Err(e);
+        }
+    };
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let workers = Arc::new(Mutex::new(Workers {
+        exe: exe.clone(),
+        scheduler: scheduler_addr.clone(),
+        learner: learner_addr.clone(),
+        transport: args.transport,
+        n_envs: args.n_envs,
+        log_dir: log_dir.clone(),
+        next_index: 0,
+        children: Vec::new(),
+    }));
+    let result = (|| -> Result<ClusterOutcome> {
+        workers.lock().expect("workers lock").scale(n_workers)?;
+        let (listener, control_addr) = rt.block_on(sacmrl_runtime::bind(&args.control_listen))?;
+        let info = ClusterFile {
+            run_id: run_id.clone(),
+            supervisor_pid: std::process::id(),
+            scheduler_addr: scheduler_addr.clone(),
+            learner_addr: learner_addr.clone(),
+            control_addr: control_addr.to_string(),
+            out_dir: out.display().to_string(),
+            seed: config.seed,
+            started_unix_ms: sacmrl_proto::net::unix_ms(),
+        };
+        let json = serde_json::to_string_pretty(&info)?;
+        crate::files::write_atomic(&out.join("cluster.json"), json.as_bytes())?;
+        let discovery = discovery_dir().join(format!("{run_id}.json"));
+        sacmrl_runtime::write_atomic(&discovery, json.as_bytes())?;
+        let _cleanup = RemoveOnDrop(discovery);
+        let control = ControlService {
+            workers: workers.clone(),
+            info: Arc::new(info),
+            transport: args.transport.label(),
+        };
+        let stop_control = sacmrl_runtime::Shutdown::new();
+        let sc = stop_control.clone();
+        let server = rt.spawn(async move {
+            tonic::transport::Server::builder()
+                .add_service(ControlServer::new(control))
+                .serve_with_incoming_shutdown(
+                    tokio_stream::wrappers::TcpListenerStream::new(listener),
+                    async move { sc.wait().await },
+                )
+                .await
+        });
+        let interrupted = sacmrl_runtime::Shutdown::with_signal_thread()?;
+        let _enter = rt.enter();
+        let mut client = LearnerClient::new(sacmrl_runtime::channel(&learner_addr)?);
+        let mut last_updates = 0;
+        let finished = loop {
+            std::thread::sleep(Duration::from_millis(500));
+            if interrupted.is_triggered() {
+                break false;
+            }
+            if let Ok(Some(status)) = learner.child.try_wait() {
+                bail!(
+                    "the learner exited ({status}); see {}/learner.log",
+                    log_dir.display()
+                );
+            }
+            if let Ok(Some(status)) = scheduler.child.try_wait() {
+                bail!(
+                    "the scheduler exited ({status}); see {}/scheduler.log",
+                    log_dir.display()
+                );
+            }
+            workers.lock().expect("workers lock").reap()?;
+            let st = rt.block_on(async {
+                tokio::time::timeout(
+                    Duration::from_secs(2),
+                    client.get_status(v1::GetStatusRequest {}),
+                )
+                .await
+            });
+            if let Ok(Ok(st)) = st {
+                let st = st.into_inner();
+                pb.set_position(st.updates);
+                pb.set_message(status_line(&st));
+                last_updates = st.updates;
+                if st.finished {
+                    break true;
+                }
+            }
+        };
+        stop_control.trigger();
+        let _ = rt.block_on(server);
+        if !finished {
+            tracing::warn!("interrupted: stopping the training (resume with --resume)");
+        }
+        Ok(ClusterOutcome {
+            checkpoint_dir: out.join("checkpoint"),
+            updates: last_updates,
+            seconds: started.elapsed().as_secs_f64(),
+        })
+    })();
+    // Stop in order: workers, learner, scheduler.
+    workers.lock().expect("workers lock").stop_all();
+    for svc in [&mut learner, &mut scheduler] {
+        terminate(&mut svc.child);
+        wait_or_kill(&mut svc.child, Duration::from_secs(30));
+        tracing::debug!(service = svc.name, "stopped");
+    }
+    result
+}
+
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// `sacmrl status`.
+#[derive(Debug, Args)]
+pub struct StatusArgs {
+    /// The learner's address (default: the training running on this host, else 127.0.0.1:50052).
+    #[arg(long)]
+    pub learner: Option<String>,
+    /// Print one JSON object (keys include policy_version, vessel_steps, workers, collision_rate).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The status JSON of `sacmrl status --json`.
+#[derive(Debug, Serialize)]
+struct StatusJson {
+    run_id: String,
+    learner: String,
+    policy_version: u64,
+    updates: u64,
+    updates_total: u64,
+    finished: bool,
+    vessel_steps: u64,
+    vessel_steps_per_sec: f64,
+    episodes: u64,
+    workers: u32,
+    worker_ids: Vec<String>,
+    collision_rate: f64,
+    success_rate: f64,
+    mean_return: f64,
+    cvar: f64,
+    ingest_queue_depth: u32,
+    meta_rollouts_ingested: u64,
+    meta_rollouts_by_shm: u64,
+    meta_rollouts_by_grpc: u64,
+    stale_dropped: u64,
+    rejected: std::collections::BTreeMap<String, u64>,
+}
+
+pub fn run_status(args: StatusArgs) -> Result<()> {
+    let addr = args
+        .learner
+        .or_else(|| discover().map(|c| c.learner_addr))
+        .unwrap_or_else(|| sacmrl_proto::net::DEFAULT_LEARNER_ADDR.to_string());
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let st = rt
+        .block_on(async {
+            let mut c = LearnerClient::new(sacmrl_runtime::channel(&addr)?);
+            let r = tokio::time::timeout(
+                Duration::from_secs(5),
+                c.get_status(v1::GetStatusRequest {}),
+            )
+            .await
+            .context("timed out")??;
+            anyhow::Ok(r.into_inner())
+        })
+        .with_context(|| format!("asking the learner at {addr} for its status"))?;
+    if args.json {
+        let j = StatusJson {
+            run_id: st.run_id.clone(),
+            learner: addr,
+            policy_version: st.policy_version,
+            updates: st.updates,
+            updates_total: st.updates_total,
+            finished: st.finished,
+            vessel_steps: st.vessel_steps,
+            vessel_steps_per_sec: st.vessel_steps_per_sec,
+            episodes: st.episodes,
+            workers: st.workers,
+            worker_ids: st.worker_list.iter().map(|w| w.worker_id.clone()).collect(),
+            collision_rate: st.collision_rate,
+            success_rate: st.success_rate,
+            mean_return: st.mean_return,
+            cvar: st.cvar,
+            ingest_queue_depth: st.ingest_queue_depth,
+            meta_rollouts_ingested: st.meta_rollouts_ingested,
+            meta_rollouts_by_shm: st.meta_rollouts_by_shm,
+            meta_rollouts_by_grpc: st.meta_rollouts_by_grpc,
+            stale_dropped: st.stale_dropped,
+            rejected: st
+                .rejected
+                .iter()
+                .map(|r| (r.reason.clone(), r.count))
+                .collect(),
+        };
+        println!("{}", serde_json::to_string(&j)?);
+    } else {
+        println!("run {} at {addr}", st.run_id);
+        println!(
+            "  policy version {}  updates {}/{}{}",
+            st.policy_version,
+            st.updates,
+            st.updates_total,
+            if st.finished { " (finished)" } else { "" }
+        );
+        println!("  {}", status_line(&st));
+        println!(
+            "  ingest queue {}/{}  meta-rollouts {} (shm {}, grpc {})  stale dropped {}",
+            st.ingest_queue_depth,
+            st.ingest_queue_capacity,
+            st.meta_rollouts_ingested,
+            st.meta_rollouts_by_shm,
+            st.meta_rollouts_by_grpc,
+            st.stale_dropped
+        );
+        for w in &st.worker_list {
+            println!(
+                "  worker {} ({}) at policy v{}",
+                w.worker_id, w.transport, w.policy_version
+            );
+        }
+        for r in &st.rejected {
+            println!("  rejected {}: {}", r.reason, r.count);
+        }
+    }
+    Ok(())
+}
+
+/// `sacmrl scale`.
+#[derive(Debug, Args)]
+pub struct ScaleArgs {
+    /// The number of worker processes to run.
+    #[arg(long)]
+    pub workers: u32,
+    /// The control address of the `sacmrl train` supervisor (default: the training running on
+    /// this host, else 127.0.0.1:50053).
+    #[arg(long)]
+    pub control: Option<String>,
+}
+
+pub fn run_scale(args: ScaleArgs) -> Result<()> {
+    let addr = args
+        .control
+        .or_else(|| discover().map(|c| c.control_addr))
+        .unwrap_or_else(|| sacmrl_proto::net::DEFAULT_CONTROL_ADDR.to_string());
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let reply = rt
+        .block_on(async {
+            let mut c = v1::control_client::ControlClient::new(sacmrl_runtime::channel(&addr)?);
+            let r = tokio::time::timeout(
+                Duration::from_secs(10),
+                c.scale(v1::ScaleRequest {
+                    workers: args.workers,
+                }),
+            )
+            .await
+            .context("timed out")??;
+            anyhow::Ok(r.into_inner())
+        })
+        .with_context(|| format!("asking the supervisor at {addr} to scale"))?;
+    println!("workers: {} -> {}", reply.previous, reply.workers);
+    Ok(())
+}

@@ -1,0 +1,301 @@
+//! Real processes on loopback: start the scheduler, learner and workers of the `sacmrl` binary,
+//! talk to them over gRPC, stop or kill them.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use sacmrl_proto::v1;
+
+/// The cluster tests run one at a time: each starts several CPU-hungry processes.
+pub static SERIAL: Mutex<()> = Mutex::new(());
+
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .and_then(Path::parent)
+        .expect("services/sacmrl lives two levels down")
+        .to_path_buf()
+}
+
+pub fn fixture(name: &str) -> PathBuf {
+    repo_root().join("tests/fixtures").join(name)
+}
+
+pub fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_sacmrl")
+}
+
+/// A child process killed when dropped; its log is kept in the test's directory.
+#[derive(Debug)]
+pub struct Proc {
+    pub name: String,
+    pub child: Option<Child>,
+    pub log: PathBuf,
+}
+
+impl Proc {
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().expect("running").id()
+    }
+
+    pub fn kill9(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// SIGTERM, then wait for the exit (SIGKILL after `timeout`); returns whether it exited 0.
+    pub fn terminate(&mut self, timeout: Duration) -> bool {
+        let Some(mut c) = self.child.take() else {
+            return false;
+        };
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(c.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
+        let start = Instant::now();
+        while start.elapsed() < timeout {
+            if let Ok(Some(s)) = c.try_wait() {
+                return s.success();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+        false
+    }
+
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill9();
+    }
+}
+
+pub fn spawn(dir: &Path, name: &str, args: &[String]) -> Proc {
+    let log = dir.join(format!("{name}.log"));
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log)
+        .unwrap();
+    let child = Command::new(bin())
+        .args(args)
+        .current_dir(repo_root())
+        .env("TMPDIR", dir)
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .spawn()
+        .unwrap();
+    Proc {
+        name: name.into(),
+        child: Some(child),
+        log,
+    }
+}
+
+fn wait_ready(dir: &Path, ready: &Path, proc: &mut Proc) -> String {
+    let start = Instant::now();
+    loop {
+        if let Ok(t) = std::fs::read_to_string(ready)
+            && let Ok(v) = serde_json::from_str::<serde_json::Value>(&t)
+        {
+            return v["addr"].as_str().unwrap().to_string();
+        }
+        if let Some(Ok(Some(s))) = proc.child.as_mut().map(|c| c.try_wait()) {
+            panic!("{} exited at start ({s}):\n{}", proc.name, proc.log_text());
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "{} did not start; log in {}",
+            proc.name,
+            dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+pub fn start_scheduler(dir: &Path, config: &Path, lease_ms: u64, run_id: &str) -> (Proc, String) {
+    start_scheduler_at(dir, config, lease_ms, run_id, "127.0.0.1:0")
+}
+
+pub fn start_scheduler_at(
+    dir: &Path,
+    config: &Path,
+    lease_ms: u64,
+    run_id: &str,
+    listen: &str,
+) -> (Proc, String) {
+    let ready = dir.join("scheduler.ready");
+    let _ = std::fs::remove_file(&ready);
+    let mut p = spawn(
+        dir,
+        "scheduler",
+        &[
+            "scheduler".into(),
+            "--config".into(),
+            config.display().to_string(),
+            "--listen".into(),
+            listen.into(),
+            "--state-file".into(),
+            dir.join("scheduler-state.json").display().to_string(),
+            "--run-id".into(),
+            run_id.into(),
+            "--lease-ms".into(),
+            lease_ms.to_string(),
+            "--persist-every-ms".into(),
+            "100".into(),
+            "--ready-file".into(),
+            ready.display().to_string(),
+        ],
+    );
+    let addr = wait_ready(dir, &ready, &mut p);
+    (p, addr)
+}
+
+pub fn start_learner(
+    dir: &Path,
+    config: &Path,
+    scheduler: &str,
+    run_id: &str,
+    listen: &str,
+) -> (Proc, String) {
+    let ready = dir.join("learner.ready");
+    let _ = std::fs::remove_file(&ready);
+    let mut p = spawn(
+        dir,
+        "learner",
+        &[
+            "learner".into(),
+            "--config".into(),
+            config.display().to_string(),
+            "--out".into(),
+            dir.join("run").display().to_string(),
+            "--listen".into(),
+            listen.into(),
+            "--scheduler".into(),
+            scheduler.into(),
+            "--run-id".into(),
+            run_id.into(),
+            "--worker-timeout-ms".into(),
+            "4000".into(),
+            "--ready-file".into(),
+            ready.display().to_string(),
+        ],
+    );
+    let addr = wait_ready(dir, &ready, &mut p);
+    (p, addr)
+}
+
+pub fn start_worker(dir: &Path, scheduler: &str, learner: &str, transport: &str, id: &str) -> Proc {
+    spawn(
+        dir,
+        &format!("worker-{id}"),
+        &[
+            "worker".into(),
+            "--scheduler".into(),
+            scheduler.into(),
+            "--learner".into(),
+            learner.into(),
+            "--transport".into(),
+            transport.into(),
+            "--worker-id".into(),
+            id.into(),
+        ],
+    )
+}
+
+pub fn unique_run_id(tag: &str) -> String {
+    format!(
+        "test-{tag}-{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_millis()
+    )
+}
+
+pub fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+pub fn learner_client(addr: &str) -> v1::learner_client::LearnerClient<tonic::transport::Channel> {
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect_lazy();
+    v1::learner_client::LearnerClient::new(ch)
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20)
+}
+
+pub fn scheduler_client(
+    addr: &str,
+) -> v1::scheduler_client::SchedulerClient<tonic::transport::Channel> {
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect_lazy();
+    v1::scheduler_client::SchedulerClient::new(ch)
+}
+
+pub fn status(rt: &tokio::runtime::Runtime, addr: &str) -> Option<v1::TrainingStatus> {
+    let mut c = learner_client(addr);
+    rt.block_on(async {
+        tokio::time::timeout(
+            Duration::from_secs(3),
+            c.get_status(v1::GetStatusRequest {}),
+        )
+        .await
+    })
+    .ok()?
+    .ok()
+    .map(|r| r.into_inner())
+}
+
+pub fn scheduler_state(rt: &tokio::runtime::Runtime, addr: &str) -> Option<v1::SchedulerState> {
+    let mut c = scheduler_client(addr);
+    rt.block_on(async {
+        tokio::time::timeout(Duration::from_secs(3), c.get_state(v1::GetStateRequest {})).await
+    })
+    .ok()?
+    .ok()
+    .map(|r| r.into_inner())
+}
+
+/// Polls `f` until it returns Some, panicking with `what` after `timeout`.
+pub fn wait_for<T>(what: &str, timeout: Duration, mut f: impl FnMut() -> Option<T>) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+pub fn rejected(st: &v1::TrainingStatus, reason: &str) -> u64 {
+    st.rejected
+        .iter()
+        .find(|r| r.reason == reason)
+        .map(|r| r.count)
+        .unwrap_or(0)
+}

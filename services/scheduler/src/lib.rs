@@ -1,0 +1,453 @@
+//! The scheduler service: hosts the TSHR task distribution D_φ (`sacmrl-scheduler`) behind the
+//! `sacmrl.v1.Scheduler` gRPC API — leases with deadlines, re-issue of expired and abandoned
+//! leases, outcomes accepted once per task id — and persists its state so that a restart
+//! resumes where it stopped.
+//!
+//! Design decisions:
+//! - One `Mutex<Scheduler>`: every call is microseconds of work, so one lock is simpler and
+//!   faster than anything finer.
+//! - Persistence: the state (φ, CEM round, scores of the round so far, outstanding leases,
+//!   counters) is written atomically (temporary file, fsync, rename) at once whenever a report
+//!   completes a CEM round, and otherwise at most every `persist_every_ms` while it changed, and
+//!   at shutdown. A `kill -9` can lose at most that window of leases and reports, never φ or
+//!   the round.
+//! - A lease carries the scenario as TOML and its z, so remote workers and external simulators
+//!   need nothing but this API.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::Context as _;
+use serde::{Deserialize, Serialize};
+use tonic::{Request, Response, Status};
+
+use sacmrl_proto::net::unix_ms;
+use sacmrl_proto::v1;
+use sacmrl_proto::v1::scheduler_server::{Scheduler as SchedulerApi, SchedulerServer};
+use sacmrl_runtime::Shutdown;
+use sacmrl_scheduler::{Scheduler, SchedulerState};
+use sacmrl_train::TrainConfig;
+
+/// How a scheduler process runs.
+#[derive(Debug, Clone)]
+pub struct SchedulerArgs {
+    pub config: TrainConfig,
+    pub listen: String,
+    /// The state file: restored at start when present, written while running.
+    pub state_file: PathBuf,
+    pub run_id: String,
+    /// How long a lease lasts.
+    pub lease_ms: u64,
+    pub persist_every_ms: u64,
+    pub ready_file: Option<PathBuf>,
+}
+
+/// What the state file holds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct StateFile {
+    run_id: String,
+    generator: String,
+    seed: u64,
+    policy_version: u64,
+    scheduler: SchedulerState,
+}
+
+struct Inner {
+    scheduler: Scheduler,
+    policy_version: u64,
+    dirty: bool,
+    /// The last [`RECENT_REPORTS`] reported task ids, oldest first.
+    recent: std::collections::VecDeque<u64>,
+    recent_set: std::collections::HashSet<u64>,
+}
+
+/// How many reported task ids `CheckTask` still knows.
+pub const RECENT_REPORTS: usize = 65_536;
+
+impl Inner {
+    fn remember_report(&mut self, task_id: u64) {
+        if self.recent.len() == RECENT_REPORTS
+            && let Some(old) = self.recent.pop_front()
+        {
+            self.recent_set.remove(&old);
+        }
+        self.recent.push_back(task_id);
+        self.recent_set.insert(task_id);
+    }
+}
+
+/// The gRPC service.
+#[derive(Clone)]
+pub struct SchedulerService {
+    inner: Arc<Mutex<Inner>>,
+    config: Arc<TrainConfig>,
+    run_id: String,
+    lease_ms: u64,
+    state_file: PathBuf,
+    z_names: Arc<Vec<String>>,
+}
+
+impl std::fmt::Debug for SchedulerService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SchedulerService")
+            .field("run_id", &self.run_id)
+            .field("state_file", &self.state_file)
+            .finish()
+    }
+}
+
+fn internal(e: impl std::fmt::Display) -> Status {
+    Status::internal(e.to_string())
+}
+
+impl SchedulerService {
+    /// Builds the scheduler of `args.config`, restoring `args.state_file` when it exists.
+    pub fn new(args: &SchedulerArgs) -> anyhow::Result<Self> {
+        let mut scheduler = args.config.build_scheduler()?;
+        let mut policy_version = 0;
+        if args.state_file.exists() {
+            let text = std::fs::read_to_string(&args.state_file)
+                .with_context(|| format!("reading {}", args.state_file.display()))?;
+            let saved: StateFile = serde_json::from_str(&text)
+                .with_context(|| format!("parsing {}", args.state_file.display()))?;
+            anyhow::ensure!(
+                saved.generator == args.config.task.generator && saved.seed == args.config.seed,
+                "{} was written for generator `{}` seed {}, the config has `{}` seed {}",
+                args.state_file.display(),
+                saved.generator,
+                saved.seed,
+                args.config.task.generator,
+                args.config.seed
+            );
+            scheduler.restore(saved.scheduler)?;
+            policy_version = saved.policy_version;
+            let st = scheduler.stats();
+            tracing::info!(
+                round = st.round,
+                outstanding = st.outstanding,
+                completed = st.completed,
+                "restored scheduler state from {}",
+                args.state_file.display()
+            );
+        }
+        let z_names = scheduler
+            .generator()
+            .dims()
+            .iter()
+            .map(|d| d.name.to_string())
+            .collect();
+        Ok(Self {
+            inner: Arc::new(Mutex::new(Inner {
+                scheduler,
+                policy_version,
+                dirty: true,
+                recent: Default::default(),
+                recent_set: Default::default(),
+            })),
+            config: Arc::new(args.config.clone()),
+            run_id: args.run_id.clone(),
+            lease_ms: args.lease_ms,
+            state_file: args.state_file.clone(),
+            z_names: Arc::new(z_names),
+        })
+    }
+
+    /// Writes the state file if anything changed since the last write.
+    pub fn persist(&self) -> anyhow::Result<()> {
+        let bytes = {
+            let mut g = self.inner.lock().expect("scheduler lock");
+            if !g.dirty {
+                return Ok(());
+            }
+            g.dirty = false;
+            let file = StateFile {
+                run_id: self.run_id.clone(),
+                generator: self.config.task.generator.clone(),
+                seed: self.config.seed,
+                policy_version: g.policy_version,
+                scheduler: g.scheduler.state(),
+            };
+            serde_json::to_vec(&file)?
+        };
+        sacmrl_runtime::write_atomic(&self.state_file, &bytes)
+    }
+
+    /// The state as the API reports it.
+    pub fn state(&self) -> v1::SchedulerState {
+        let g = self.inner.lock().expect("scheduler lock");
+        let st = g.scheduler.stats();
+        let per_dim = if st.free_dims.is_empty() {
+            0
+        } else {
+            (st.phi.len() / st.free_dims.len()) as u32
+        };
+        v1::SchedulerState {
+            generator: self.config.task.generator.clone(),
+            sampler_mode: self
+                .config
+                .sampler
+                .get("mode")
+                .and_then(|v| v.as_str())
+                .unwrap_or("cem")
+                .to_string(),
+            round: st.round,
+            free_dims: st.free_dims,
+            phi: st.phi,
+            phi_per_dim: per_dim,
+            outstanding: st.outstanding as u64,
+            issued: st.issued,
+            completed: st.completed,
+            expired: st.expired,
+            abandoned: st.abandoned,
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl SchedulerApi for SchedulerService {
+    async fn lease(
+        &self,
+        request: Request<v1::LeaseRequest>,
+    ) -> Result<Response<v1::LeaseReply>, Status> {
+        let req = request.into_inner();
+        let n = match req.max_tasks {
+            0 => 1,
+            n if n <= 64 => n as usize,
+            n => {
+                return Err(Status::invalid_argument(format!(
+                    "max_tasks {n} is over 64"
+                )));
+            }
+        };
+        let now = unix_ms();
+        let deadline = now + self.lease_ms;
+        let mut g = self.inner.lock().expect("scheduler lock");
+        let version = g.policy_version;
+        let mut tasks = Vec::with_capacity(n);
+        for _ in 0..n {
+            let spec = g.scheduler.lease_next(now, deadline).map_err(internal)?;
+            tasks.push(sacmrl_proto::task_to_proto(
+                &spec,
+                &self.config.task.generator,
+                &self.z_names,
+                version,
+                deadline,
+            ));
+        }
+        g.dirty = true;
+        Ok(Response::new(v1::LeaseReply { tasks }))
+    }
+
+    async fn report(
+        &self,
+        request: Request<v1::ReportRequest>,
+    ) -> Result<Response<v1::ReportReply>, Status> {
+        let req = request.into_inner();
+        if !req.meta_return.is_finite() {
+            return Err(Status::invalid_argument(format!(
+                "meta_return {} is not finite",
+                req.meta_return
+            )));
+        }
+        let (round_completed, round) = {
+            let mut g = self.inner.lock().expect("scheduler lock");
+            if !g.scheduler.is_leased(req.task_id) {
+                return Err(Status::not_found(format!(
+                    "task {} is not leased (unknown, already reported or from before a restart)",
+                    req.task_id
+                )));
+            }
+            let before = g.scheduler.stats().round;
+            g.scheduler
+                .report(req.task_id, req.meta_return)
+                .map_err(internal)?;
+            g.policy_version = g.policy_version.max(req.policy_version);
+            g.remember_report(req.task_id);
+            g.dirty = true;
+            let after = g.scheduler.stats().round;
+            (after > before, after)
+        };
+        if round_completed {
+            // φ moved: make it durable before answering.
+            let me = self.clone();
+            tokio::task::spawn_blocking(move || me.persist())
+                .await
+                .map_err(internal)?
+                .map_err(internal)?;
+            tracing::info!(round, "CEM round completed");
+        }
+        Ok(Response::new(v1::ReportReply {
+            round_completed,
+            round,
+        }))
+    }
+
+    async fn abandon(
+        &self,
+        request: Request<v1::AbandonRequest>,
+    ) -> Result<Response<v1::AbandonReply>, Status> {
+        let req = request.into_inner();
+        let mut g = self.inner.lock().expect("scheduler lock");
+        let released = req
+            .task_ids
+            .iter()
+            .filter(|&&id| g.scheduler.abandon(id))
+            .count() as u32;
+        g.dirty = true;
+        tracing::info!(worker = %req.worker_id, released, "leases abandoned");
+        Ok(Response::new(v1::AbandonReply { released }))
+    }
+
+    async fn get_state(
+        &self,
+        _request: Request<v1::GetStateRequest>,
+    ) -> Result<Response<v1::SchedulerState>, Status> {
+        Ok(Response::new(self.state()))
+    }
+
+    async fn check_task(
+        &self,
+        request: Request<v1::CheckTaskRequest>,
+    ) -> Result<Response<v1::CheckTaskReply>, Status> {
+        let id = request.into_inner().task_id;
+        let g = self.inner.lock().expect("scheduler lock");
+        Ok(Response::new(v1::CheckTaskReply {
+            leased: g.scheduler.is_leased(id),
+            recently_reported: g.recent_set.contains(&id),
+        }))
+    }
+
+    async fn get_run_config(
+        &self,
+        _request: Request<v1::GetRunConfigRequest>,
+    ) -> Result<Response<v1::RunConfig>, Status> {
+        let max_vessels = self
+            .inner
+            .lock()
+            .expect("scheduler lock")
+            .scheduler
+            .max_vessels();
+        Ok(Response::new(v1::RunConfig {
+            run_id: self.run_id.clone(),
+            seed: self.config.seed,
+            env_toml: toml::to_string(&self.config.env).map_err(internal)?,
+            worker_toml: toml::to_string(&self.config.worker).map_err(internal)?,
+            max_vessels: max_vessels as u32,
+            obs_dim: self.config.env.obs_dim() as u32,
+        }))
+    }
+}
+
+/// Runs the scheduler until `shutdown`; returns the bound address through `on_bound`.
+pub async fn serve(
+    args: SchedulerArgs,
+    shutdown: Shutdown,
+    on_bound: impl FnOnce(SocketAddr),
+) -> anyhow::Result<()> {
+    let service = SchedulerService::new(&args)?;
+    let (listener, addr) = sacmrl_runtime::bind(&args.listen).await?;
+    if let Some(path) = &args.ready_file {
+        sacmrl_runtime::write_ready_file(path, "scheduler", addr)?;
+    }
+    on_bound(addr);
+    tracing::info!(%addr, run_id = %args.run_id, "scheduler listening");
+    let persister = {
+        let service = service.clone();
+        let shutdown = shutdown.clone();
+        let every = Duration::from_millis(args.persist_every_ms.max(10));
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            loop {
+                tokio::select! {
+                    _ = tick.tick() => {}
+                    _ = shutdown.wait() => break,
+                }
+                let s = service.clone();
+                match tokio::task::spawn_blocking(move || s.persist()).await {
+                    Ok(Err(e)) => tracing::warn!("persisting scheduler state: {e:#}"),
+                    Err(e) => tracing::warn!("persisting scheduler state: {e}"),
+                    Ok(Ok(())) => {}
+                }
+            }
+        })
+    };
+    let health = sacmrl_runtime::health_service(&["sacmrl.v1.Scheduler"]).await;
+    let api = SchedulerServer::new(service.clone())
+        .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    let incoming = tokio_stream_listener(listener);
+    let sd = shutdown.clone();
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(sacmrl_proto::net::reflection_service())
+        .add_service(api)
+        .serve_with_incoming_shutdown(incoming, async move { sd.wait().await })
+        .await
+        .context("scheduler server")?;
+    let _ = persister.await;
+    service.persist()?;
+    tracing::info!("scheduler state saved to {}", args.state_file.display());
+    Ok(())
+}
+
+fn tokio_stream_listener(
+    listener: tokio::net::TcpListener,
+) -> tokio_stream::wrappers::TcpListenerStream {
+    tokio_stream::wrappers::TcpListenerStream::new(listener)
+}
+
+/// Loads a config file for a service (following `base`).
+pub fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
+    TrainConfig::load(path).with_context(|| format!("loading {}", path.display()))
+}
+
+/// Command-line arguments of the scheduler (`sacmrl scheduler` and `sacmrl-scheduler`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SchedulerCli {
+    /// Training config (TOML; `base` followed).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Address to listen on (port 0 picks a free port).
+    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
+    pub listen: String,
+    /// State file: restored at start when present, kept up to date while running.
+    #[arg(long, default_value = "scheduler-state.json")]
+    pub state_file: PathBuf,
+    /// Run id (names the shared-memory services of a local training).
+    #[arg(long, default_value = "default")]
+    pub run_id: String,
+    /// Lease duration in milliseconds.
+    #[arg(long, default_value_t = 60_000)]
+    pub lease_ms: u64,
+    /// Write the state at most this often while it changes (and at every CEM round).
+    #[arg(long, default_value_t = 500)]
+    pub persist_every_ms: u64,
+    /// Write `{"role","addr","pid"}` here once listening.
+    #[arg(long)]
+    pub ready_file: Option<PathBuf>,
+}
+
+/// Runs the scheduler process until SIGTERM/SIGINT.
+pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
+    let config = load_config(&cli.config)?;
+    let args = SchedulerArgs {
+        config,
+        listen: cli.listen,
+        state_file: cli.state_file,
+        run_id: cli.run_id,
+        lease_ms: cli.lease_ms,
+        persist_every_ms: cli.persist_every_ms,
+        ready_file: cli.ready_file,
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let shutdown = Shutdown::new();
+        shutdown.on_signals()?;
+        serve(args, shutdown, |_| {}).await
+    })
+}
