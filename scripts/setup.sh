@@ -39,3 +39,18 @@ if [ "$(readlink .libtorch 2>/dev/null || true)" != "$torch_dir" ]; then
   ln -sfn "$torch_dir" .libtorch
 fi
 log "libtorch: $torch_dir"
+
+# >>> external simulator example (examples/external_simulator): its Python packages in .venv >>>
+# Pinned; installed only when a pin is missing or differs (protobuf pinned to what grpcio-tools'
+# generated code needs).
+example_py_pkgs=(grpcio==1.76.0 grpcio-tools==1.76.0 protobuf==6.33.5 numpy==2.2.6)
+if ! .venv/bin/python - "${example_py_pkgs[@]}" 2>/dev/null <<'PY'
+import sys
+from importlib.metadata import version
+sys.exit(0 if all(version(n) == v for n, v in (a.split("==") for a in sys.argv[1:])) else 1)
+PY
+then
+  log "installing the external simulator example's Python packages: ${example_py_pkgs[*]}"
+  .venv/bin/pip install --quiet --progress-bar off "${example_py_pkgs[@]}"
+fi
+# <<< external simulator example <<<

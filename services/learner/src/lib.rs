@@ -121,7 +121,9 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     let handle = rt.handle().clone();
     let shm_cfg = cli.shm.then(|| {
         let mut c = sacmrl_shm::ShmConfig::new(&cli.run_id, cli.max_workers);
-        c.initial_trajectory_bytes = c.initial_trajectory_bytes.max(1 << 20);
+        // A short buffer per worker keeps the policy lag of what waits in it small; the
+        // ingest queue is the real buffer.
+        c.trajectory_buffer = 4;
         c
     });
     let shm_for_train = shm_cfg.clone();
@@ -252,7 +254,7 @@ async fn serve(cli: &LearnerCli, shared: Arc<Shared>, shutdown: Shutdown) -> any
         .add_service(sacmrl_proto::net::reflection_service())
         .add_service(api)
         .serve_with_incoming_shutdown(
-            tokio_stream::wrappers::TcpListenerStream::new(listener),
+            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
             async move { shutdown.wait().await },
         )
         .await

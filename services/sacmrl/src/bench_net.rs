@@ -247,7 +247,7 @@ fn bench_grpc(
                 LearnerServer::new(server)
                     .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES),
             )
-            .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
+            .serve_with_incoming(tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true))),
     );
     let total = stream.len() * repeats;
     let (bytes, secs) = rt.block_on(async {

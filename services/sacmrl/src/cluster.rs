@@ -420,11 +420,14 @@ pub fn run_cluster(
         };
         let stop_control = sacmrl_runtime::Shutdown::new();
         let sc = stop_control.clone();
+        let health = rt.block_on(sacmrl_runtime::health_service(&["sacmrl.v1.Control"]));
         let server = rt.spawn(async move {
             tonic::transport::Server::builder()
+                .add_service(health)
+                .add_service(sacmrl_proto::net::reflection_service())
                 .add_service(ControlServer::new(control))
                 .serve_with_incoming_shutdown(
-                    tokio_stream::wrappers::TcpListenerStream::new(listener),
+                    tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
                     async move { sc.wait().await },
                 )
                 .await

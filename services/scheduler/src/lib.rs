@@ -377,7 +377,7 @@ pub async fn serve(
     let api = SchedulerServer::new(service.clone())
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
-    let incoming = tokio_stream_listener(listener);
+    let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     let sd = shutdown.clone();
     tonic::transport::Server::builder()
         .add_service(health)
@@ -392,11 +392,6 @@ pub async fn serve(
     Ok(())
 }
 
-fn tokio_stream_listener(
-    listener: tokio::net::TcpListener,
-) -> tokio_stream::wrappers::TcpListenerStream {
-    tokio_stream::wrappers::TcpListenerStream::new(listener)
-}
 
 /// Loads a config file for a service (following `base`).
 pub fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
