@@ -247,7 +247,9 @@ fn bench_grpc(
                 LearnerServer::new(server)
                     .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES),
             )
-            .serve_with_incoming(tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true))),
+            .serve_with_incoming(
+                tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true)),
+            ),
     );
     let total = stream.len() * repeats;
     let (bytes, secs) = rt.block_on(async {

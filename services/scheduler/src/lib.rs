@@ -392,7 +392,6 @@ pub async fn serve(
     Ok(())
 }
 
-
 /// Loads a config file for a service (following `base`).
 pub fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
     TrainConfig::load(path).with_context(|| format!("loading {}", path.display()))
