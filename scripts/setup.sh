@@ -11,14 +11,15 @@ PYTHON="${PYTHON:-python3}"
 log() { printf '[setup] %s\n' "$*" >&2; }
 
 # Debian packages: only what is missing, so a warm machine does no apt work at all.
+# prometheus: the server that services/sacmrl/tests/prometheus.rs runs against a local training.
 need_pkgs=()
-for pkg in pkg-config fonts-dejavu-core; do
+for pkg in pkg-config fonts-dejavu-core prometheus; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_pkgs+=("$pkg")
 done
 if ((${#need_pkgs[@]})); then
   if [ "$(id -u)" -eq 0 ]; then
     log "installing Debian packages: ${need_pkgs[*]}"
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_pkgs[@]}" >/dev/null
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need_pkgs[@]}" >/dev/null
   else
     log "missing Debian packages (${need_pkgs[*]}); run as root or install them with sudo"
     exit 1

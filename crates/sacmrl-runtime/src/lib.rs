@@ -7,6 +7,8 @@
 //!   (JSON with the bound address and pid), atomically, so a supervisor never reads half a file
 //!   and never races for ports.
 //! - Shutdown is one `watch` channel: every task of a process sees the same signal.
+//! - The ready file also carries the bound Prometheus `/metrics` address (`metrics_addr`,
+//!   absent when the endpoint is off), so supervisors and tests find it with port 0 too.
 
 use std::net::SocketAddr;
 use std::path::Path;
@@ -32,9 +34,15 @@ pub fn init_tracing(role: &'static str) {
 /// Written by a service once it listens.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ReadyFile {
+    /// `scheduler`, `learner`, ...
     pub role: String,
+    /// The bound gRPC address.
     pub addr: String,
+    /// The process id.
     pub pid: u32,
+    /// The bound Prometheus `/metrics` address, when the endpoint is on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metrics_addr: Option<String>,
 }
 
 /// Writes `path` atomically (temporary file, then rename).
@@ -53,10 +61,21 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 
 /// Writes the ready file of `role` listening on `addr`.
 pub fn write_ready_file(path: &Path, role: &str, addr: SocketAddr) -> anyhow::Result<()> {
+    write_ready_file_with_metrics(path, role, addr, None)
+}
+
+/// Writes the ready file of `role` listening on `addr`, with its metrics endpoint's address.
+pub fn write_ready_file_with_metrics(
+    path: &Path,
+    role: &str,
+    addr: SocketAddr,
+    metrics: Option<SocketAddr>,
+) -> anyhow::Result<()> {
     let ready = ReadyFile {
         role: role.into(),
         addr: addr.to_string(),
         pid: std::process::id(),
+        metrics_addr: metrics.map(|m| m.to_string()),
     };
     write_atomic(path, serde_json::to_string(&ready)?.as_bytes())
 }

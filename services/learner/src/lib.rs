@@ -17,6 +17,9 @@
 //!   streams (HTTP/2 flow control) and the shared-memory thread (whose subscriber buffer then
 //!   fills, and workers' sends wait). Nothing is dropped for being late except by the
 //!   documented staleness rule.
+//! - Metrics (`/metrics`, Prometheus text format) are counted where the facts arise (the
+//!   admission gate, the training thread) in `Shared::metrics`; what is kept elsewhere (connected
+//!   workers, queue depth) is copied in at scrape time. GetStatus stays as it was.
 //! - A restarted learner resumes from `out/checkpoint/` (weights, optimiser, counters); its
 //!   policy version may be lower than what workers last saw; they take what it publishes.
 
@@ -71,9 +74,13 @@ pub struct LearnerCli {
     /// Overrides run.updates.
     #[arg(long)]
     pub updates: Option<u64>,
-    /// Write `{"role","addr","pid"}` here once listening.
+    /// Write `{"role","addr","pid","metrics_addr"}` here once listening.
     #[arg(long)]
     pub ready_file: Option<PathBuf>,
+    /// Prometheus `/metrics` address (port 0 picks a free port; `off` turns it off). Default
+    /// 127.0.0.1:9102, best effort: if that port is busy the learner runs without metrics.
+    #[arg(long)]
+    pub metrics_listen: Option<String>,
 }
 
 /// Largest encoded trajectory message accepted (one chunk).
@@ -241,8 +248,23 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
 
 async fn serve(cli: &LearnerCli, shared: Arc<Shared>, shutdown: Shutdown) -> anyhow::Result<()> {
     let (listener, addr): (_, SocketAddr) = sacmrl_runtime::bind(&cli.listen).await?;
+    let refresh: sacmrl_metrics::Refresh = {
+        let shared = shared.clone();
+        Arc::new(move || shared.refresh_metrics())
+    };
+    let metrics_addr = {
+        let sd = shutdown.clone();
+        sacmrl_metrics::serve_flag(
+            cli.metrics_listen.as_deref(),
+            Some(sacmrl_metrics::DEFAULT_LEARNER_METRICS_ADDR),
+            shared.metrics.registry.clone(),
+            Some(refresh),
+            async move { sd.wait().await },
+        )
+        .await?
+    };
     if let Some(path) = &cli.ready_file {
-        sacmrl_runtime::write_ready_file(path, "learner", addr)?;
+        sacmrl_runtime::write_ready_file_with_metrics(path, "learner", addr, metrics_addr)?;
     }
     tracing::info!(%addr, run_id = %cli.run_id, shm = cli.shm, "learner listening");
     let health = sacmrl_runtime::health_service(&["sacmrl.v1.Learner"]).await;

@@ -127,6 +127,8 @@ pub struct Shared {
     counters: Mutex<Counters>,
     workers: Mutex<HashMap<String, WorkerSeen>>,
     pub progress: Mutex<TrainProgress>,
+    /// The Prometheus metrics of this learner.
+    pub metrics: sacmrl_metrics::LearnerMetrics,
 }
 
 impl std::fmt::Debug for Shared {
@@ -159,6 +161,11 @@ impl Shared {
         updates_total: u64,
     ) -> (Arc<Self>, mpsc::Receiver<Ingested>) {
         let (ingest_tx, ingest_rx) = mpsc::channel(settings.queue_capacity);
+        let metrics = sacmrl_metrics::LearnerMetrics::new(settings.max_policy_lag)
+            .expect("the learner's metric names are valid and distinct");
+        metrics
+            .ingest_queue_capacity
+            .set(settings.queue_capacity as i64);
         let version = first.proto.policy_version;
         let (policy_tx, _) = watch::channel(first.clone());
         let mut retained = BTreeMap::new();
@@ -184,7 +191,9 @@ impl Shared {
                 updates_total,
                 ..TrainProgress::default()
             }),
+            metrics,
         });
+        shared.metrics.policy_version.set(version as i64);
         (shared, ingest_rx)
     }
 
@@ -204,6 +213,7 @@ impl Shared {
             }
         }
         self.version.store(v, Ordering::Release);
+        self.metrics.policy_version.set(v as i64);
         self.policy_tx.send_replace(snap);
     }
 
@@ -220,6 +230,7 @@ impl Shared {
     }
 
     pub fn count_rejected(&self, reason: &'static str) {
+        self.metrics.reject(reason);
         *self
             .counters
             .lock()
@@ -268,6 +279,10 @@ impl Shared {
                 )),
             ));
         }
+        // Lag at admission, stale ones included (they land above the last bucket).
+        self.metrics
+            .policy_lag
+            .observe(current.saturating_sub(oldest) as f64);
         if current.saturating_sub(oldest) > self.max_policy_lag {
             return Err(self.reject(
                 "stale_policy_version",
@@ -312,8 +327,15 @@ impl Shared {
                 }
             })
             .collect();
+        let outcomes: Vec<&'static str> = m
+            .episodes
+            .iter()
+            .flat_map(|ep| ep.vessels.iter().filter(|v| v.is_agent))
+            .map(|v| outcome_label(v.outcome))
+            .collect();
         let (vessel_steps, agent_steps, episodes) =
             (m.vessel_steps, m.agent_steps, m.episodes.len() as u64);
+        let n_chunks = m.chunks.len() as u64;
         let gate_seconds = gate_started.elapsed().as_secs_f64();
         self.ingest_tx
             .send(Ingested {
@@ -338,6 +360,15 @@ impl Shared {
                 c.bytes_grpc += bytes as u64;
             }
         }
+        self.metrics
+            .admitted(transport.label(), bytes as u64, n_chunks, vessel_steps);
+        for o in outcomes {
+            self.metrics.episode(o);
+        }
+        self.metrics.scenario_episodes.inc_by(episodes);
+        self.metrics
+            .scenario_successes
+            .inc_by(facts.iter().filter(|f| f.success).count() as u64);
         for f in facts {
             if c.window.len() == EPISODE_WINDOW {
                 c.window.pop_front();
@@ -407,6 +438,25 @@ impl Shared {
         list
     }
 
+    /// Copies what the learner keeps elsewhere (connected workers, queue depth, policy
+    /// version) into the metrics; run before each scrape.
+    pub fn refresh_metrics(&self) {
+        let workers = self.live_workers();
+        for t in sacmrl_metrics::TRANSPORTS {
+            let n = workers.iter().filter(|w| w.transport == t).count();
+            self.metrics
+                .workers_connected
+                .with_label_values(&[t])
+                .set(n as i64);
+        }
+        self.metrics
+            .ingest_queue_depth
+            .set((self.queue_capacity - self.ingest_tx.capacity()) as i64);
+        self.metrics
+            .policy_version
+            .set(self.policy_version() as i64);
+    }
+
     pub fn status(&self) -> v1::TrainingStatus {
         let workers = self.live_workers();
         let p = self.progress.lock().expect("progress lock").clone();
@@ -459,6 +509,40 @@ impl Shared {
             admit_seconds: c.admit_seconds,
             bytes_by_shm: c.bytes_shm,
             bytes_by_grpc: c.bytes_grpc,
+        }
+    }
+}
+
+/// The metrics label of an episode outcome (one of `sacmrl_metrics::OUTCOMES`).
+pub fn outcome_label(o: sacmrl_sim::Outcome) -> &'static str {
+    use sacmrl_sim::Outcome;
+    match o {
+        Outcome::Goal => "goal",
+        Outcome::VesselCollision => "vessel_collision",
+        Outcome::ObstacleCollision => "obstacle_collision",
+        Outcome::Timeout => "timeout",
+        Outcome::OutOfArea => "out_of_area",
+    }
+}
+
+#[cfg(test)]
+mod metric_label_tests {
+    use super::*;
+
+    #[test]
+    fn every_outcome_has_a_registered_label() {
+        use sacmrl_sim::Outcome;
+        for o in [
+            Outcome::Goal,
+            Outcome::VesselCollision,
+            Outcome::ObstacleCollision,
+            Outcome::Timeout,
+            Outcome::OutOfArea,
+        ] {
+            assert!(
+                sacmrl_metrics::OUTCOMES.contains(&outcome_label(o)),
+                "{o:?}"
+            );
         }
     }
 }

@@ -118,6 +118,7 @@ pub fn run(
                     counters.vessel_steps += ing.rollout.vessel_steps;
                     if learner.is_stale(&ing.rollout) {
                         counters.stale_dropped += 1;
+                        shared.metrics.stale_dropped.inc();
                     } else {
                         pending.push(ing.rollout);
                     }
@@ -136,7 +137,9 @@ pub fn run(
         let snap = Arc::new(Snapshot::new(&weights, counters.updates)?);
         on_publish(&snap);
         shared.publish(snap);
-        update_seconds += update_started.elapsed().as_secs_f64();
+        let this_update_seconds = update_started.elapsed().as_secs_f64();
+        update_seconds += this_update_seconds;
+        record_update_metrics(&shared.metrics, &stats, this_update_seconds);
         let elapsed = started.elapsed().as_secs_f64().max(1e-9);
         let progress = Progress {
             update: counters.updates,
@@ -190,4 +193,27 @@ pub fn run(
     p.finished = true;
     tracing::info!(updates = counters.updates, "training finished");
     Ok(())
+}
+
+/// The metrics of one update: its losses and return statistics as gauges, the counters.
+fn record_update_metrics(
+    m: &sacmrl_metrics::LearnerMetrics,
+    stats: &sacmrl_learner::learner::UpdateStats,
+    seconds: f64,
+) {
+    m.updates.inc();
+    m.update_seconds.inc_by(seconds.max(0.0));
+    for (kind, v) in [
+        ("policy", stats.policy_loss),
+        ("value", stats.value_loss),
+        ("entropy", stats.entropy),
+        ("sgmra", stats.sgmra_loss),
+        ("gate", stats.gate_loss),
+    ] {
+        m.loss.with_label_values(&[kind]).set(v);
+    }
+    m.return_quantile.set(stats.quantile);
+    m.return_cvar.set(stats.cvar);
+    m.return_mean.set(stats.mean_return);
+    m.cvar_alpha.set(stats.alpha);
 }

@@ -13,6 +13,8 @@
 //! - Every RPC retries with exponential backoff while the peer is unavailable, so a worker
 //!   rides out a restart of the scheduler or the learner; answers that will not change
 //!   (stale, unknown task, invalid) are logged and the meta-rollout is dropped.
+//! - Metrics (`sacmrl_worker_*`) are off unless `--metrics-listen` is given: a host runs many
+//!   workers, and the learner already counts what they deliver.
 //! - SIGTERM/SIGINT: the rollout thread stops at the next step; meta-rollouts already finished
 //!   are still pushed and reported (within a grace period); every other lease the worker holds
 //!   is abandoned, so the scheduler re-issues it at once; the worker says it is leaving.
@@ -83,6 +85,11 @@ pub struct WorkerCli {
     /// Seconds to finish pushing completed meta-rollouts after SIGTERM.
     #[arg(long, default_value_t = 10)]
     pub grace_s: u64,
+    /// Prometheus `/metrics` address (port 0 picks a free port). Off unless given: workers are
+    /// many, so a fixed default port would clash on one host; in a container use
+    /// 0.0.0.0:9103. The bound address is logged.
+    #[arg(long)]
+    pub metrics_listen: Option<String>,
 }
 
 /// Leases the worker holds and has not reported (abandoned at shutdown).
@@ -234,10 +241,24 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     let learner = LearnerClient::new(sacmrl_runtime::channel(&cli.learner)?)
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    let metrics = sacmrl_metrics::WorkerMetrics::new()?;
+    {
+        let sd = shutdown.clone();
+        rt.block_on(sacmrl_metrics::serve_flag(
+            cli.metrics_listen.as_deref(),
+            None,
+            metrics.registry.clone(),
+            None,
+            async move { sd.wait().await },
+        ))?;
+    }
     let setup = {
         let (mut s, mut l) = (scheduler.clone(), learner.clone());
         rt.block_on(setup(&cli, &mut s, &mut l, &shutdown))?
     };
+    metrics
+        .policy_version
+        .set(setup.weights.policy_version as i64);
     let seed = cli
         .seed
         .unwrap_or_else(|| worker_seed(setup.seed, &worker_id));
@@ -291,6 +312,7 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         scheduler.clone(),
         worker_id.clone(),
         held.clone(),
+        metrics.clone(),
         drain_shutdown.clone(),
     ));
 
@@ -304,6 +326,7 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         let vessel_steps = vessel_steps.clone();
         let stop = stop_rollout.clone();
         let shutdown = shutdown.clone();
+        let metrics = metrics.clone();
         std::thread::Builder::new().name("rollout".into()).spawn(
             move || -> anyhow::Result<()> {
                 let shm_cfg = sacmrl_shm::ShmConfig::new(&run_id, max_workers);
@@ -340,6 +363,7 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
                     {
                         worker.set_policy(&w)?;
                         version.store(w.policy_version, Ordering::Release);
+                        metrics.policy_version.set(w.policy_version as i64);
                     }
                     let finished = match worker.step(&mut supplier) {
                         Ok(f) => f,
@@ -348,8 +372,17 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
                     };
                     for m in finished {
                         vessel_steps.fetch_add(m.vessel_steps, Ordering::Relaxed);
+                        metrics.vessel_steps.inc_by(m.vessel_steps);
                         let delivered = match &mut shm {
-                            Some((sender, _)) => send_shm(sender, &m, &worker_id, &shutdown)?,
+                            Some((sender, _)) => {
+                                let ok = send_shm(sender, &m, &worker_id, &shutdown)?;
+                                if ok {
+                                    metrics.pushed("shm");
+                                } else {
+                                    metrics.push_failures.inc();
+                                }
+                                ok
+                            }
                             None => false,
                         };
                         if out_tx
@@ -594,6 +627,7 @@ async fn drain_outbox(
     scheduler: SchedulerClient<Channel>,
     worker_id: String,
     held: Held,
+    metrics: sacmrl_metrics::WorkerMetrics,
     stop: Shutdown,
 ) {
     while let Some(out) = tokio::select! {
@@ -610,13 +644,16 @@ async fn drain_outbox(
             })
             .await;
             match pushed {
-                Ok(_) => {}
-                Err(s) => tracing::info!(
+                Ok(_) => metrics.pushed("grpc"),
+                Err(s) => {
+                    metrics.push_failures.inc();
+                    tracing::info!(
                     task = m.task_id,
                     code = ?s.code(),
-                    "the learner did not take a meta-rollout: {}",
-                    s.message()
-                ),
+                        "the learner did not take a meta-rollout: {}",
+                        s.message()
+                    )
+                }
             }
         }
         let report = with_retry("scheduler Report", &stop, || {

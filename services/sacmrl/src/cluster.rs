@@ -7,7 +7,9 @@
 //! done (workers first, so their last leases are abandoned cleanly; then the learner; then the
 //! scheduler, which saves its state). It records where everything listens in
 //! `<out>/cluster.json` and in a discovery file under the temporary directory, which is how
-//! `sacmrl status` and `sacmrl scale` find a local training without addresses.
+//! `sacmrl status` and `sacmrl scale` find a local training without addresses. `cluster.json`
+//! also records the scheduler's and the learner's bound Prometheus `/metrics` addresses (from
+//! their ready files), which is how a scrape config finds them with port 0.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -35,6 +37,12 @@ pub struct ClusterFile {
     pub out_dir: String,
     pub seed: u64,
     pub started_unix_ms: u64,
+    /// The scheduler's bound Prometheus `/metrics` address (absent when off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scheduler_metrics_addr: Option<String>,
+    /// The learner's bound Prometheus `/metrics` address (absent when off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learner_metrics_addr: Option<String>,
 }
 
 /// The directory of discovery files (one per running local training).
@@ -80,6 +88,16 @@ pub struct ClusterArgs {
     /// Environments per worker (default: the config's worker.n_envs).
     #[arg(long)]
     pub n_envs: Option<usize>,
+    /// Scheduler Prometheus `/metrics` address (default 127.0.0.1:9101, best effort; `off`).
+    #[arg(long)]
+    pub scheduler_metrics_listen: Option<String>,
+    /// Learner Prometheus `/metrics` address (default 127.0.0.1:9102, best effort; `off`).
+    #[arg(long)]
+    pub learner_metrics_listen: Option<String>,
+    /// Every worker's `/metrics` address (default off; use port 0 with several workers: each
+    /// logs its bound address).
+    #[arg(long)]
+    pub worker_metrics_listen: Option<String>,
 }
 
 /// The worker processes of a local training.
@@ -89,6 +107,7 @@ struct Workers {
     learner: String,
     transport: sacmrl_rollout_worker::TransportKind,
     n_envs: Option<usize>,
+    metrics_listen: Option<String>,
     log_dir: PathBuf,
     next_index: usize,
     children: Vec<(String, Child)>,
@@ -132,6 +151,9 @@ impl Workers {
             .args(["--worker-id", &id]);
         if let Some(n) = self.n_envs {
             cmd.args(["--n-envs", &n.to_string()]);
+        }
+        if let Some(m) = &self.metrics_listen {
+            cmd.args(["--metrics-listen", m]);
         }
         let log = log_file(&self.log_dir, &format!("worker-{id}"))?;
         let child = cmd
@@ -251,7 +273,7 @@ fn start_service(
     args: &[String],
     ready: &Path,
     log_dir: &Path,
-) -> Result<(Service, String)> {
+) -> Result<(Service, sacmrl_runtime::ReadyFile)> {
     let _ = std::fs::remove_file(ready);
     let log = log_file(log_dir, name)?;
     let mut child = Command::new(exe)
@@ -269,7 +291,7 @@ fn start_service(
         if let Ok(text) = std::fs::read_to_string(ready)
             && let Ok(r) = serde_json::from_str::<sacmrl_runtime::ReadyFile>(&text)
         {
-            return Ok((Service { name, child }, r.addr));
+            return Ok((Service { name, child }, r));
         }
         if let Ok(Some(status)) = child.try_wait() {
             bail!(
@@ -334,7 +356,12 @@ pub fn run_cluster(
         std::process::id()
     );
     let cfg = resolved.display().to_string();
-    let (mut scheduler, scheduler_addr) = start_service(
+    let metrics_flag = |flag: &Option<String>| -> Vec<String> {
+        flag.iter()
+            .flat_map(|m| ["--metrics-listen".to_string(), m.clone()])
+            .collect()
+    };
+    let (mut scheduler, scheduler_ready) = start_service(
         &exe,
         "scheduler",
         &[
@@ -348,10 +375,14 @@ pub fn run_cluster(
             run_id.clone(),
             "--lease-ms".into(),
             args.lease_ms.to_string(),
-        ],
+        ]
+        .into_iter()
+        .chain(metrics_flag(&args.scheduler_metrics_listen))
+        .collect::<Vec<_>>(),
         &out.join(".scheduler.ready"),
         &log_dir,
     )?;
+    let scheduler_addr = scheduler_ready.addr.clone();
     let learner_started = start_service(
         &exe,
         "learner",
@@ -368,11 +399,14 @@ pub fn run_cluster(
             run_id.clone(),
             "--shm".into(),
             (args.transport == sacmrl_rollout_worker::TransportKind::Shm).to_string(),
-        ],
+        ]
+        .into_iter()
+        .chain(metrics_flag(&args.learner_metrics_listen))
+        .collect::<Vec<_>>(),
         &out.join(".learner.ready"),
         &log_dir,
     );
-    let (mut learner, learner_addr) = match learner_started {
+    let (mut learner, learner_ready) = match learner_started {
         Ok(x) => x,
         Err(e) => {
             terminate(&mut scheduler.child);
@@ -381,6 +415,7 @@ pub fn run_cluster(
         }
     };
 
+    let learner_addr = learner_ready.addr.clone();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -391,6 +426,7 @@ pub fn run_cluster(
         learner: learner_addr.clone(),
         transport: args.transport,
         n_envs: args.n_envs,
+        metrics_listen: args.worker_metrics_listen.clone(),
         log_dir: log_dir.clone(),
         next_index: 0,
         children: Vec::new(),
@@ -407,6 +443,8 @@ pub fn run_cluster(
             out_dir: out.display().to_string(),
             seed: config.seed,
             started_unix_ms: sacmrl_proto::net::unix_ms(),
+            scheduler_metrics_addr: scheduler_ready.metrics_addr.clone(),
+            learner_metrics_addr: learner_ready.metrics_addr.clone(),
         };
         let json = serde_json::to_string_pretty(&info)?;
         crate::files::write_atomic(&out.join("cluster.json"), json.as_bytes())?;

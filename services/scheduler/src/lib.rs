@@ -11,6 +11,8 @@
 //!   completes a CEM round, and otherwise at most every `persist_every_ms` while it changed, and
 //!   at shutdown. A `kill -9` can lose at most that window of leases and reports, never φ or
 //!   the round.
+//! - Metrics (`/metrics`, `sacmrl_scheduler_*`, `sacmrl_cem_*`) are copied from the
+//!   scheduler's own counters at scrape time: the lease path is not touched.
 //! - A lease carries the scenario as TOML and its z, so remote workers and external simulators
 //!   need nothing but this API.
 
@@ -42,6 +44,8 @@ pub struct SchedulerArgs {
     pub lease_ms: u64,
     pub persist_every_ms: u64,
     pub ready_file: Option<PathBuf>,
+    /// Prometheus `/metrics` address (`None`: the best-effort default 127.0.0.1:9101; `off`).
+    pub metrics_listen: Option<String>,
 }
 
 /// What the state file holds.
@@ -172,6 +176,22 @@ impl SchedulerService {
             serde_json::to_vec(&file)?
         };
         sacmrl_runtime::write_atomic(&self.state_file, &bytes)
+    }
+
+    /// The scheduler's counters as the metrics take them.
+    pub fn metric_counts(&self) -> sacmrl_metrics::SchedulerCounts {
+        let g = self.inner.lock().expect("scheduler lock");
+        let st = g.scheduler.stats();
+        sacmrl_metrics::SchedulerCounts {
+            issued: st.issued,
+            expired: st.expired,
+            completed: st.completed,
+            abandoned: st.abandoned,
+            outstanding: st.outstanding as u64,
+            round: st.round,
+            free_dims: st.free_dims,
+            phi: st.phi,
+        }
     }
 
     /// The state as the API reports it.
@@ -348,8 +368,24 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     let service = SchedulerService::new(&args)?;
     let (listener, addr) = sacmrl_runtime::bind(&args.listen).await?;
+    let metrics = sacmrl_metrics::SchedulerMetrics::new()?;
+    let refresh: sacmrl_metrics::Refresh = {
+        let (service, metrics) = (service.clone(), metrics.clone());
+        Arc::new(move || metrics.set(&service.metric_counts()))
+    };
+    let metrics_addr = {
+        let sd = shutdown.clone();
+        sacmrl_metrics::serve_flag(
+            args.metrics_listen.as_deref(),
+            Some(sacmrl_metrics::DEFAULT_SCHEDULER_METRICS_ADDR),
+            metrics.registry.clone(),
+            Some(refresh),
+            async move { sd.wait().await },
+        )
+        .await?
+    };
     if let Some(path) = &args.ready_file {
-        sacmrl_runtime::write_ready_file(path, "scheduler", addr)?;
+        sacmrl_runtime::write_ready_file_with_metrics(path, "scheduler", addr, metrics_addr)?;
     }
     on_bound(addr);
     tracing::info!(%addr, run_id = %args.run_id, "scheduler listening");
@@ -418,9 +454,13 @@ pub struct SchedulerCli {
     /// Write the state at most this often while it changes (and at every CEM round).
     #[arg(long, default_value_t = 500)]
     pub persist_every_ms: u64,
-    /// Write `{"role","addr","pid"}` here once listening.
+    /// Write `{"role","addr","pid","metrics_addr"}` here once listening.
     #[arg(long)]
     pub ready_file: Option<PathBuf>,
+    /// Prometheus `/metrics` address (port 0 picks a free port; `off` turns it off). Default
+    /// 127.0.0.1:9101, best effort: if that port is busy the scheduler runs without metrics.
+    #[arg(long)]
+    pub metrics_listen: Option<String>,
 }
 
 /// Runs the scheduler process until SIGTERM/SIGINT.
@@ -434,6 +474,7 @@ pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
         lease_ms: cli.lease_ms,
         persist_every_ms: cli.persist_every_ms,
         ready_file: cli.ready_file,
+        metrics_listen: cli.metrics_listen,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
