@@ -126,6 +126,7 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     let train_config = config.clone();
     let out_dir = cli.out.clone();
     let handle = rt.handle().clone();
+    let stop_on_error = shutdown.clone();
     let shm_cfg = cli.shm.then(|| {
         let mut c = sacmrl_shm::ShmConfig::new(&cli.run_id, cli.max_workers);
         // A short buffer per worker keeps the policy lag of what waits in it small; the
@@ -190,7 +191,9 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
                     },
                 );
                 if let Err(e) = &result {
+                    // A learner that cannot train must not look alive: stop the process.
                     tracing::error!("training stopped: {e:#}");
+                    stop_on_error.trigger();
                 }
                 result
             })?;

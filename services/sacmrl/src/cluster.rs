@@ -111,6 +111,8 @@ struct Workers {
     log_dir: PathBuf,
     next_index: usize,
     children: Vec<(String, Child)>,
+    /// Exit times of crashed workers in the last minute (a crash loop stops the training).
+    crashes: std::collections::VecDeque<Instant>,
 }
 
 fn terminate(child: &mut Child) {
@@ -178,6 +180,24 @@ impl Workers {
             }
             _ => true,
         });
+        let now = Instant::now();
+        for _ in 0..crashed {
+            self.crashes.push_back(now);
+        }
+        while self
+            .crashes
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > Duration::from_secs(60))
+        {
+            self.crashes.pop_front();
+        }
+        if self.crashes.len() > 5 + 2 * self.children.len() {
+            bail!(
+                "{} worker processes exited within a minute; see {}/worker-*.log",
+                self.crashes.len(),
+                self.log_dir.display()
+            );
+        }
         for _ in 0..crashed {
             self.spawn_one()?;
         }
@@ -430,6 +450,7 @@ pub fn run_cluster(
         log_dir: log_dir.clone(),
         next_index: 0,
         children: Vec::new(),
+        crashes: Default::default(),
     }));
     let result = (|| -> Result<ClusterOutcome> {
         workers.lock().expect("workers lock").scale(n_workers)?;
