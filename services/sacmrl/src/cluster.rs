@@ -615,7 +615,12 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
             .context("timed out")??;
             anyhow::Ok(r.into_inner())
         })
-        .with_context(|| format!("asking the learner at {addr} for its status"))?;
+        .with_context(|| {
+            format!(
+                "asking the learner at {addr} for its status (is a training running? `sacmrl \
+                 train` starts one; --learner ADDR names another)"
+            )
+        })?;
     if args.json {
         let j = StatusJson {
             run_id: st.run_id.clone(),
@@ -710,7 +715,12 @@ pub fn run_scale(args: ScaleArgs) -> Result<()> {
             .context("timed out")??;
             anyhow::Ok(r.into_inner())
         })
-        .with_context(|| format!("asking the supervisor at {addr} to scale"))?;
+        .with_context(|| {
+            format!(
+                "asking the supervisor at {addr} to scale (only a running `sacmrl train` owns \
+                 worker processes; --control ADDR names one)"
+            )
+        })?;
     println!("workers: {} -> {}", reply.previous, reply.workers);
     Ok(())
 }
