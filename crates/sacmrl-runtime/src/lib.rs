@@ -80,22 +80,6 @@ pub fn write_ready_file_with_metrics(
     write_atomic(path, serde_json::to_string(&ready)?.as_bytes())
 }
 
-/// Reads a ready file, waiting up to `timeout` for it to appear.
-pub fn wait_ready_file(path: &Path, timeout: Duration) -> anyhow::Result<ReadyFile> {
-    let start = std::time::Instant::now();
-    loop {
-        if let Ok(text) = std::fs::read_to_string(path)
-            && let Ok(r) = serde_json::from_str::<ReadyFile>(&text)
-        {
-            return Ok(r);
-        }
-        if start.elapsed() > timeout {
-            anyhow::bail!("{} did not appear within {:?}", path.display(), timeout);
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 /// A shutdown signal shared by all tasks of a process: `true` once SIGTERM or SIGINT arrived
 /// (or [`Shutdown::trigger`] was called).
 #[derive(Debug, Clone)]

@@ -166,6 +166,29 @@ pub fn write_checkpoint_with(
     Ok(dst)
 }
 
+/// Restores `learner` (weights, optimiser, version) from checkpoint directory `dir` and returns
+/// the trainer counters saved with it. The caller checks the config first.
+pub fn load_learner_checkpoint(dir: &Path, learner: &mut Learner) -> Result<Counters, TrainError> {
+    learner.load(dir)?;
+    let text = std::fs::read_to_string(dir.join("trainer.json")).map_err(|e| io_err(dir, e))?;
+    serde_json::from_str(&text).map_err(|e| io_err(dir, e))
+}
+
+/// Opens `out_dir/training.csv` for appending; a new file gets the header first.
+pub fn open_training_csv(out_dir: &Path) -> Result<std::fs::File, TrainError> {
+    let path = out_dir.join("training.csv");
+    let mut csv = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(|e| io_err(&path, e))?;
+    if csv.metadata().map(|m| m.len() == 0).unwrap_or(true) {
+        csv.write_all(CSV_HEADER.as_bytes())
+            .map_err(|e| io_err(&path, e))?;
+    }
+    Ok(csv)
+}
+
 /// Loads the config a checkpoint was written with.
 pub fn checkpoint_config(path: &Path) -> Result<TrainConfig, TrainError> {
     let dir = checkpoint_dir(path);
@@ -283,25 +306,14 @@ pub fn train(
                 message: "was written with a different config".into(),
             });
         }
-        learner.load(&dir)?;
+        counters = load_learner_checkpoint(&dir, &mut learner)?;
         let text =
             std::fs::read_to_string(dir.join("scheduler.json")).map_err(|e| io_err(&dir, e))?;
         let state: SchedulerState = serde_json::from_str(&text).map_err(|e| io_err(&dir, e))?;
         scheduler.lock().expect("scheduler lock").restore(state)?;
-        let text =
-            std::fs::read_to_string(dir.join("trainer.json")).map_err(|e| io_err(&dir, e))?;
-        counters = serde_json::from_str(&text).map_err(|e| io_err(&dir, e))?;
     }
     let csv_path = out_dir.join("training.csv");
-    let mut csv = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&csv_path)
-        .map_err(|e| io_err(&csv_path, e))?;
-    if csv.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        csv.write_all(CSV_HEADER.as_bytes())
-            .map_err(|e| io_err(&csv_path, e))?;
-    }
+    let mut csv = open_training_csv(out_dir)?;
 
     let started = Instant::now();
     let start_vessel_steps = counters.vessel_steps;

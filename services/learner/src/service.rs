@@ -40,29 +40,29 @@ impl LearnerApi for LearnerService {
         let mut bytes = 0usize;
         while let Some(msg) = stream.message().await? {
             let len = msg.encoded_len();
-            if len > shared.max_message_bytes {
+            if len > shared.settings.max_message_bytes {
                 shared.count_rejected("too_large");
                 return Err(Status::resource_exhausted(format!(
                     "a trajectory message of {len} bytes is over the limit of {} bytes: send \
                      smaller chunks",
-                    shared.max_message_bytes
+                    shared.settings.max_message_bytes
                 )));
             }
             bytes += len;
-            if bytes > shared.max_rollout_bytes {
+            if bytes > shared.settings.max_rollout_bytes {
                 shared.count_rejected("too_large");
                 return Err(Status::resource_exhausted(format!(
                     "the meta-rollout is over {} bytes",
-                    shared.max_rollout_bytes
+                    shared.settings.max_rollout_bytes
                 )));
             }
             match (msg.kind, &header) {
                 (Some(Kind::Header(h)), None) => {
-                    if h.n_chunks as usize > shared.expect.max_chunks {
+                    if h.n_chunks as usize > shared.settings.expect.max_chunks {
                         shared.count_rejected("too_large");
                         return Err(Status::resource_exhausted(format!(
                             "n_chunks {} is over the limit of {}",
-                            h.n_chunks, shared.expect.max_chunks
+                            h.n_chunks, shared.settings.expect.max_chunks
                         )));
                     }
                     header = Some(h);
@@ -104,7 +104,7 @@ impl LearnerApi for LearnerService {
         let version = shared.admit(header, chunks, Transport::Grpc, bytes).await?;
         Ok(Response::new(v1::PushReply {
             policy_version: version,
-            ingest_queue_depth: (shared.queue_capacity - shared.ingest_tx.capacity()) as u32,
+            ingest_queue_depth: shared.queue_depth() as u32,
         }))
     }
 

@@ -109,20 +109,12 @@ const RATE_WINDOW: Duration = Duration::from_secs(10);
 
 /// State shared by the gRPC handlers, the shared-memory ingest thread and the training thread.
 pub struct Shared {
-    pub run_id: String,
-    pub expect: Expect,
-    pub max_policy_lag: u64,
-    /// Largest encoded size of one trajectory message, and of a whole meta-rollout.
-    pub max_message_bytes: usize,
-    pub max_rollout_bytes: usize,
-    pub queue_capacity: usize,
-    pub worker_timeout: Duration,
+    pub settings: SharedSettings,
     pub version: AtomicU64,
     pub stopping: AtomicBool,
     pub ingest_tx: mpsc::Sender<Ingested>,
     pub policy_tx: watch::Sender<Arc<Snapshot>>,
     retained: RwLock<BTreeMap<u64, Arc<Snapshot>>>,
-    retain: usize,
     pub scheduler: SchedulerClient<Channel>,
     counters: Mutex<Counters>,
     workers: Mutex<HashMap<String, WorkerSeen>>,
@@ -134,7 +126,7 @@ pub struct Shared {
 impl std::fmt::Debug for Shared {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Shared")
-            .field("run_id", &self.run_id)
+            .field("run_id", &self.settings.run_id)
             .field("version", &self.version)
             .finish()
     }
@@ -146,20 +138,23 @@ pub struct SharedSettings {
     pub run_id: String,
     pub expect: Expect,
     pub max_policy_lag: u64,
+    /// Largest encoded size of one trajectory message, and of a whole meta-rollout.
     pub max_message_bytes: usize,
     pub max_rollout_bytes: usize,
     pub queue_capacity: usize,
     pub worker_timeout: Duration,
+    /// Policy versions kept for `GetPolicy` and `Act` (at least 1).
     pub retain_snapshots: usize,
 }
 
 impl Shared {
     pub fn new(
-        settings: SharedSettings,
+        mut settings: SharedSettings,
         first: Arc<Snapshot>,
         scheduler: SchedulerClient<Channel>,
         updates_total: u64,
     ) -> (Arc<Self>, mpsc::Receiver<Ingested>) {
+        settings.retain_snapshots = settings.retain_snapshots.max(1);
         let (ingest_tx, ingest_rx) = mpsc::channel(settings.queue_capacity);
         let metrics = sacmrl_metrics::LearnerMetrics::new(settings.max_policy_lag)
             .expect("the learner's metric names are valid and distinct");
@@ -171,19 +166,12 @@ impl Shared {
         let mut retained = BTreeMap::new();
         retained.insert(version, first);
         let shared = Arc::new(Self {
-            run_id: settings.run_id,
-            expect: settings.expect,
-            max_policy_lag: settings.max_policy_lag,
-            max_message_bytes: settings.max_message_bytes,
-            max_rollout_bytes: settings.max_rollout_bytes,
-            queue_capacity: settings.queue_capacity,
-            worker_timeout: settings.worker_timeout,
+            settings,
             version: AtomicU64::new(version),
             stopping: AtomicBool::new(false),
             ingest_tx,
             policy_tx,
             retained: RwLock::new(retained),
-            retain: settings.retain_snapshots.max(1),
             scheduler,
             counters: Mutex::new(Counters::default()),
             workers: Mutex::new(HashMap::new()),
@@ -197,6 +185,11 @@ impl Shared {
         (shared, ingest_rx)
     }
 
+    /// Meta-rollouts waiting in the ingest queue.
+    pub fn queue_depth(&self) -> usize {
+        self.ingest_tx.max_capacity() - self.ingest_tx.capacity()
+    }
+
     pub fn policy_version(&self) -> u64 {
         self.version.load(Ordering::Acquire)
     }
@@ -207,7 +200,7 @@ impl Shared {
         {
             let mut r = self.retained.write().expect("retained lock");
             r.insert(v, snap.clone());
-            while r.len() > self.retain {
+            while r.len() > self.settings.retain_snapshots {
                 let oldest = *r.keys().next().expect("non-empty");
                 r.remove(&oldest);
             }
@@ -264,7 +257,7 @@ impl Shared {
         if self.stopping.load(Ordering::Relaxed) {
             return Err(Status::unavailable("the learner is shutting down"));
         }
-        let received = sacmrl_proto::meta_rollout_from_proto(header, chunks, &self.expect)
+        let received = sacmrl_proto::meta_rollout_from_proto(header, chunks, &self.settings.expect)
             .map_err(|e| self.wire(e))?;
         let m = received.rollout;
         let current = self.policy_version();
@@ -283,13 +276,13 @@ impl Shared {
         self.metrics
             .policy_lag
             .observe(current.saturating_sub(oldest) as f64);
-        if current.saturating_sub(oldest) > self.max_policy_lag {
+        if current.saturating_sub(oldest) > self.settings.max_policy_lag {
             return Err(self.reject(
                 "stale_policy_version",
                 Status::failed_precondition(format!(
                     "policy version {oldest} lags the learner's {current} by more than \
                      max_policy_lag {}",
-                    self.max_policy_lag
+                    self.settings.max_policy_lag
                 )),
             ));
         }
@@ -422,7 +415,7 @@ impl Shared {
     /// Workers seen within the liveness window (older entries are forgotten).
     pub fn live_workers(&self) -> Vec<v1::WorkerInfo> {
         let mut w = self.workers.lock().expect("workers lock");
-        let timeout = self.worker_timeout;
+        let timeout = self.settings.worker_timeout;
         w.retain(|_, s| s.last_seen.elapsed() <= timeout);
         let mut list: Vec<v1::WorkerInfo> = w
             .iter()
@@ -451,7 +444,7 @@ impl Shared {
         }
         self.metrics
             .ingest_queue_depth
-            .set((self.queue_capacity - self.ingest_tx.capacity()) as i64);
+            .set(self.queue_depth() as i64);
         self.metrics
             .policy_version
             .set(self.policy_version() as i64);
@@ -474,7 +467,7 @@ impl Shared {
             _ => 0.0,
         };
         v1::TrainingStatus {
-            run_id: self.run_id.clone(),
+            run_id: self.settings.run_id.clone(),
             policy_version: self.policy_version(),
             updates: p.updates,
             updates_total: p.updates_total,
@@ -490,8 +483,8 @@ impl Shared {
             quantile: p.quantile,
             cvar: p.cvar,
             vessel_steps_per_sec: rate,
-            ingest_queue_depth: (self.queue_capacity - self.ingest_tx.capacity()) as u32,
-            ingest_queue_capacity: self.queue_capacity as u32,
+            ingest_queue_depth: self.queue_depth() as u32,
+            ingest_queue_capacity: self.ingest_tx.max_capacity() as u32,
             meta_rollouts_ingested: c.ingested,
             stale_dropped: p.stale_dropped,
             rejected: c

@@ -1,21 +1,20 @@
 //! The training thread: owns the tch learner, takes batches from the ingest queue, updates,
 //! publishes each new policy version (gRPC watchers and shared memory) and checkpoints.
 
-use std::fs::OpenOptions;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use anyhow::Context as _;
 use tokio::sync::mpsc;
 
 use sacmrl_learner::learner::Learner;
 use sacmrl_rollout::MetaRollout;
 use sacmrl_train::TrainConfig;
 use sacmrl_train::trainer::{
-    CSV_HEADER, Counters, Progress, batch_progress, checkpoint_dir, csv_row, write_checkpoint_with,
+    Counters, Progress, batch_progress, checkpoint_dir, csv_row, load_learner_checkpoint,
+    open_training_csv, write_checkpoint_with,
 };
 
 use crate::state::{Ingested, Shared, Snapshot, TrainProgress};
@@ -61,10 +60,7 @@ pub fn restore(config: &TrainConfig, out_dir: &Path) -> anyhow::Result<Restored>
         "the checkpoint in {} was written with a different config",
         dir.display()
     );
-    learner.load(&dir)?;
-    let text = std::fs::read_to_string(dir.join("trainer.json"))
-        .with_context(|| format!("reading {}", dir.join("trainer.json").display()))?;
-    let counters: Counters = serde_json::from_str(&text)?;
+    let counters = load_learner_checkpoint(&dir, &mut learner)?;
     Ok(Restored {
         learner,
         counters,
@@ -87,15 +83,7 @@ pub fn run(
         mut counters,
         ..
     } = restored;
-    let csv_path = out_dir.join("training.csv");
-    let mut csv = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&csv_path)
-        .with_context(|| format!("opening {}", csv_path.display()))?;
-    if csv.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        csv.write_all(CSV_HEADER.as_bytes())?;
-    }
+    let mut csv = open_training_csv(out_dir)?;
     let total = config.run.updates;
     let n_batch = config.learner.meta_rollouts_per_update;
     let started = Instant::now();

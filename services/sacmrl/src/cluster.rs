@@ -353,7 +353,6 @@ fn status_line(s: &v1::TrainingStatus) -> String {
 /// Runs a local training cluster with `n_workers` worker processes until `config.run.updates`.
 pub fn run_cluster(
     config: &TrainConfig,
-    config_path: &Path,
     out: &Path,
     n_workers: usize,
     args: &ClusterArgs,
@@ -365,7 +364,6 @@ pub fn run_cluster(
     let resolved = out.join("config.resolved.toml");
     std::fs::write(&resolved, config.to_toml_string())
         .with_context(|| format!("writing {}", resolved.display()))?;
-    let _ = config_path;
     let log_dir = out.join("logs");
     let run_id = format!(
         "{}-{}-{}",

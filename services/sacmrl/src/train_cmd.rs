@@ -192,18 +192,8 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         }
         let n_workers = args.workers.unwrap_or(config.run.workers).max(1);
         let pb = bar(config.run.updates);
-        let config_path = args
-            .config
-            .clone()
-            .unwrap_or_else(|| args.out.join("config.resolved.toml"));
-        let outcome = crate::cluster::run_cluster(
-            &config,
-            &config_path,
-            &args.out,
-            n_workers,
-            &args.cluster,
-            &pb,
-        )?;
+        let outcome =
+            crate::cluster::run_cluster(&config, &args.out, n_workers, &args.cluster, &pb)?;
         pb.finish();
         println!(
             "trained {} updates in {:.0} s with {n_workers} worker process(es) over {} (seed {}); checkpoint {}",
