@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it (`.ci/run` calls this script): set-up, formatting, lints,
-# every test of the workspace. Safe to run on a fresh clone.
+# every test of the workspace, and the docker compose test where a Docker engine runs. Safe to
+# run on a fresh clone.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -14,3 +15,15 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 
 echo "== cargo test" >&2
 cargo test --workspace --locked
+
+# The docker compose cluster (tests/docker/compose_test.sh): builds the images offline where no
+# registry is reachable, trains, scales and tears down. Needs a Docker engine; skipped without
+# one, or with SACMRL_SKIP_DOCKER=1.
+if [ "${SACMRL_SKIP_DOCKER:-0}" = 1 ]; then
+  echo "== docker compose test: skipped (SACMRL_SKIP_DOCKER=1)" >&2
+elif command -v docker >/dev/null 2>&1 && docker info >/dev/null 2>&1; then
+  echo "== docker compose test" >&2
+  ./tests/docker/compose_test.sh
+else
+  echo "== docker compose test: skipped (no Docker engine answers)" >&2
+fi
