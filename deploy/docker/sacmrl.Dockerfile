@@ -1,5 +1,5 @@
 # sacmrl images, one multi-stage file; pick one with --target (docker-compose.yml does):
-#   scheduler       sacmrl-scheduler                     (Debian slim + libtorch's CPU libraries)
+#   scheduler       sacmrl-scheduler                     (Debian slim, no libtorch)
 #   rollout-worker  sacmrl-rollout-worker                (Debian slim, no libtorch)
 #   learner         sacmrl-learner and the sacmrl CLI    (Debian slim + libtorch's CPU libraries)
 # Build context: the repository root (see .dockerignore). The base images come from a registry
@@ -44,7 +44,9 @@ RUN ln -sfn /opt/libtorch .libtorch \
  && for bin in /out/bin/*; do \
       if LD_LIBRARY_PATH=/out/libtorch ldd "$bin" | grep 'not found'; then echo "$bin: missing libraries" >&2; exit 1; fi; \
     done \
- && if ldd /out/bin/sacmrl-rollout-worker | grep -E 'torch|c10'; then echo "the worker links libtorch" >&2; exit 1; fi \
+ && for bin in sacmrl-rollout-worker sacmrl-scheduler; do \
+      if ldd "/out/bin/$bin" | grep -E 'torch|c10'; then echo "$bin links libtorch" >&2; exit 1; fi; \
+    done \
  && ls -la /out/bin /out/libtorch \
  && rm -rf target
 
@@ -59,15 +61,8 @@ ENV RUST_LOG=info
 WORKDIR /var/lib/sacmrl
 USER sacmrl
 
-# ---- runtime with libtorch's CPU libraries (what `ldd` says the learner needs) ----
-# The scheduler links them too, for now: it reads the training config through sacmrl-train,
-# which depends on the tch learner.
-FROM runtime AS runtime-torch
-COPY --from=builder /out/libtorch/ /opt/libtorch/lib/
-ENV LD_LIBRARY_PATH=/opt/libtorch/lib
-
 # ---- scheduler: the CEM task distribution and leases (gRPC 50051, metrics 9101) ----
-FROM runtime-torch AS scheduler
+FROM runtime AS scheduler
 COPY --from=builder /out/bin/sacmrl-scheduler /usr/local/bin/
 RUN sacmrl-scheduler --version
 EXPOSE 50051 9101
@@ -85,7 +80,10 @@ CMD ["--scheduler", "http://scheduler:50051", "--learner", "http://learner:50052
      "--transport", "grpc", "--metrics-listen", "0.0.0.0:9103"]
 
 # ---- learner: tch training, policy snapshots, Act (gRPC 50052, metrics 9102) ----
-FROM runtime-torch AS learner
+# libtorch's CPU libraries: what `ldd` says the learner needs.
+FROM runtime AS learner
+COPY --from=builder /out/libtorch/ /opt/libtorch/lib/
+ENV LD_LIBRARY_PATH=/opt/libtorch/lib
 COPY --from=builder /out/bin/sacmrl-learner /out/bin/sacmrl /usr/local/bin/
 RUN sacmrl-learner --version && sacmrl --version
 EXPOSE 50052 9102

@@ -80,9 +80,12 @@
 //!   but it is not the paper's estimator; pick it when the SGMRA gradient is too noisy.
 //! - `InnerOnly`: the `sacmrl-ts` ablation (uniform tasks, mean objective, no SGMRA).
 
-use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 use thiserror::Error;
+
+pub use sacmrl_config::objectives::{
+    Baseline, DEFAULT_SGMRA_COEF, InnerLossConfig, InvalidParameter, OuterCombination,
+};
 
 /// Errors of the objective functions: bad shapes, kinds or parameters, named with their values.
 #[derive(Debug, Error)]
@@ -150,6 +153,17 @@ pub enum ObjectiveError {
     Quantile(#[from] sacmrl_tshr::TshrError),
     #[error("libtorch operation failed")]
     Torch(#[from] tch::TchError),
+}
+
+/// A config hyperparameter outside its range (checked in `sacmrl-config`).
+impl From<InvalidParameter> for ObjectiveError {
+    fn from(e: InvalidParameter) -> Self {
+        Self::InvalidParameter {
+            name: e.name,
+            value: e.value,
+            expected: e.expected,
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -234,49 +248,7 @@ pub fn gae_batched(
 // Inner-loop loss
 // ---------------------------------------------------------------------------------------------
 
-/// Hyperparameters of the inner-loop actor-critic loss.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct InnerLossConfig {
-    /// PPO clip range ε of the ratio, > 0. Default 0.2 (Schulman et al. 2017).
-    pub clip_epsilon: f64,
-    /// Weight c_v of the value loss, ≥ 0. Default 0.5.
-    pub value_coef: f64,
-    /// Weight c_H of the entropy bonus, ≥ 0. Default 0.01: five rudder actions, keep exploring.
-    pub entropy_coef: f64,
-    /// Clip δ of the value change from the behaviour-time value, > 0; `None` (default) = plain
-    /// squared error: value clipping did not help in the large PPO ablation of Andrychowicz et
-    /// al. 2021 and makes the loss depend on the value scale.
-    pub value_clip: Option<f64>,
-    /// Normalise advantages to zero mean and unit variance over the valid entries of the batch
-    /// passed in. Default true.
-    pub normalize_advantages: bool,
-}
-
-impl Default for InnerLossConfig {
-    fn default() -> Self {
-        Self {
-            clip_epsilon: 0.2,
-            value_coef: 0.5,
-            entropy_coef: 0.01,
-            value_clip: None,
-            normalize_advantages: true,
-        }
-    }
-}
-
-impl InnerLossConfig {
-    /// Checks every field's range.
-    pub fn validate(&self) -> Result<(), ObjectiveError> {
-        check_positive("clip_epsilon", self.clip_epsilon)?;
-        check_non_negative("value_coef", self.value_coef)?;
-        check_non_negative("entropy_coef", self.entropy_coef)?;
-        if let Some(value_clip) = self.value_clip {
-            check_positive("value_clip", value_clip)?;
-        }
-        Ok(())
-    }
-}
+// `InnerLossConfig` (the hyperparameters of the inner-loop loss) is re-exported at the top.
 
 /// The inner-loop loss and its parts. The tensors are scalars attached to the graph (`policy`,
 /// `value` and `entropy` separately so that the actor and the critic may have their own
@@ -426,20 +398,8 @@ pub fn inner_loss(
 // SGMRA (Eq. 10)
 // ---------------------------------------------------------------------------------------------
 
-/// The baseline `b` of Eq. 10; always a constant for autograd.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Baseline {
-    /// `b = q̂_α` (CVaR policy gradient, Tamar et al. 2015).
-    #[default]
-    Quantile,
-    /// `b` = weighted mean of the tail task returns (the CVaR estimate).
-    TailMean,
-    /// `b = 0`.
-    Zero,
-    /// A fixed `b`.
-    Fixed(f64),
-}
+// `Baseline` (the baseline `b` of Eq. 10, always a constant for autograd) is re-exported at the
+// top.
 
 /// The tail of the task-return distribution at risk level `α`.
 #[derive(Debug, Clone, PartialEq)]
@@ -677,68 +637,21 @@ pub fn tail_sample_weights(
         .collect())
 }
 
-/// Default `sgmra_coef` of [`OuterCombination::Sum`]; see the module docs.
-pub const DEFAULT_SGMRA_COEF: f64 = 0.01;
-
-fn default_sgmra_coef() -> f64 {
-    DEFAULT_SGMRA_COEF
-}
-
-/// How the learner combines the inner-loop loss and SGMRA (see the module docs for which to pick).
-/// In TOML: `kind = "sum"` (with optional `sgmra_coef`), `kind = "tail_weighted_inner"`,
-/// `kind = "inner_only"`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum OuterCombination {
-    /// `L = L_inner + sgmra_coef · L_sgmra` (default, `sgmra_coef` 0.01, ≥ 0).
-    Sum {
-        #[serde(default = "default_sgmra_coef")]
-        sgmra_coef: f64,
-    },
-    /// `L = L_inner` with per-step weights from [`tail_sample_weights`]; no SGMRA term.
-    TailWeightedInner,
-    /// `L = L_inner`, unweighted; no SGMRA term (the `sacmrl-ts` ablation).
-    InnerOnly,
-}
-
-impl Default for OuterCombination {
-    fn default() -> Self {
-        Self::Sum {
-            sgmra_coef: DEFAULT_SGMRA_COEF,
-        }
-    }
-}
-
-impl OuterCombination {
-    fn name(&self) -> &'static str {
-        match self {
-            Self::Sum { .. } => "sum",
-            Self::TailWeightedInner => "tail_weighted_inner",
-            Self::InnerOnly => "inner_only",
-        }
-    }
-
-    /// Checks the coefficient's range.
-    pub fn validate(&self) -> Result<(), ObjectiveError> {
-        match self {
-            Self::Sum { sgmra_coef } => check_non_negative("sgmra_coef", *sgmra_coef),
-            Self::TailWeightedInner | Self::InnerOnly => Ok(()),
-        }
-    }
-
-    /// Whether the learner must compute [`sgmra_surrogate`].
-    pub fn uses_sgmra(&self) -> bool {
-        matches!(self, Self::Sum { .. })
-    }
-
-    /// Whether the learner must pass [`tail_sample_weights`] to [`inner_loss`].
-    pub fn uses_tail_weights(&self) -> bool {
-        matches!(self, Self::TailWeightedInner)
-    }
-
+/// Combining the two losses on tensors: the part of [`OuterCombination`] (defined with the config
+/// in `sacmrl-config`, which links no libtorch) that needs tch.
+pub trait CombineLosses {
     /// The total loss: `inner_total` plus, for `Sum`, `sgmra_coef · sgmra_loss`. `sgmra_loss` must
-    /// be given exactly when [`Self::uses_sgmra`]: a mismatch means the learner is miswired.
-    pub fn combine(
+    /// be given exactly when [`OuterCombination::uses_sgmra`]: a mismatch means the learner is
+    /// miswired.
+    fn combine(
+        &self,
+        inner_total: &Tensor,
+        sgmra_loss: Option<&Tensor>,
+    ) -> Result<Tensor, ObjectiveError>;
+}
+
+impl CombineLosses for OuterCombination {
+    fn combine(
         &self,
         inner_total: &Tensor,
         sgmra_loss: Option<&Tensor>,
@@ -840,30 +753,6 @@ fn check_unit_interval(name: &'static str, value: f64) -> Result<(), ObjectiveEr
             name,
             value,
             expected: "a number in [0, 1]",
-        })
-    }
-}
-
-fn check_positive(name: &'static str, value: f64) -> Result<(), ObjectiveError> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(ObjectiveError::InvalidParameter {
-            name,
-            value,
-            expected: "a finite number > 0",
-        })
-    }
-}
-
-fn check_non_negative(name: &'static str, value: f64) -> Result<(), ObjectiveError> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(ObjectiveError::InvalidParameter {
-            name,
-            value,
-            expected: "a finite number ≥ 0",
         })
     }
 }
@@ -1316,21 +1205,6 @@ mod tests {
         ));
     }
 
-    #[test]
-    fn inner_loss_config_parses_with_defaults_and_rejects_unknown_keys() {
-        let parsed: InnerLossConfig = toml::from_str("clip_epsilon = 0.1").unwrap();
-        assert_eq!(
-            parsed,
-            InnerLossConfig {
-                clip_epsilon: 0.1,
-                ..InnerLossConfig::default()
-            }
-        );
-        let error = toml::from_str::<InnerLossConfig>("clip_epsilom = 0.1").unwrap_err();
-        assert!(error.to_string().contains("clip_epsilom"), "{error}");
-        InnerLossConfig::default().validate().unwrap();
-    }
-
     // --- SGMRA --------------------------------------------------------------------------------
 
     /// θ = [0, ln 3] → p = softmax(θ) = [1/4, 3/4]; ℓ_{i,m} = n0 log p0 + n1 log p1 for action
@@ -1624,17 +1498,8 @@ mod tests {
     }
 
     #[test]
-    fn outer_combination_parses_and_combines() {
-        let sum: OuterCombination = toml::from_str("kind = \"sum\"\nsgmra_coef = 0.5").unwrap();
-        assert_eq!(sum, OuterCombination::Sum { sgmra_coef: 0.5 });
-        let default_coef: OuterCombination = toml::from_str("kind = \"sum\"").unwrap();
-        assert_eq!(default_coef, OuterCombination::default());
-        let tail: OuterCombination = toml::from_str("kind = \"tail_weighted_inner\"").unwrap();
-        assert!(tail.uses_tail_weights() && !tail.uses_sgmra());
-        let error =
-            toml::from_str::<OuterCombination>("kind = \"sum\"\nsgmra_cof = 1.0").unwrap_err();
-        assert!(error.to_string().contains("sgmra_cof"), "{error}");
-
+    fn outer_combination_combines() {
+        let sum = OuterCombination::Sum { sgmra_coef: 0.5 };
         let inner = doubles(&[2.0]).reshape([]);
         let sgmra = doubles(&[3.0]).reshape([]);
         let total = sum.combine(&inner, Some(&sgmra)).unwrap();
@@ -1652,11 +1517,13 @@ mod tests {
             OuterCombination::InnerOnly.combine(&inner, Some(&sgmra)),
             Err(ObjectiveError::CombinationMismatch { .. })
         ));
-        let baseline: Baseline = toml::from_str::<toml::Table>("b = { fixed = 1.5 }").unwrap()["b"]
-            .clone()
-            .try_into()
-            .unwrap();
-        assert_eq!(baseline, Baseline::Fixed(1.5));
+        assert!(matches!(
+            OuterCombination::Sum { sgmra_coef: -1.0 }.combine(&inner, Some(&sgmra)),
+            Err(ObjectiveError::InvalidParameter {
+                name: "sgmra_coef",
+                ..
+            })
+        ));
     }
 
     // --- categorical --------------------------------------------------------------------------

@@ -18,7 +18,7 @@ pub mod eval;
 pub mod figures;
 pub mod trainer;
 
-pub use config::TrainConfig;
+pub use config::{BuildLearner, TrainConfig};
 pub use eval::{EvalController, EvalReport, evaluate, generate_maps};
 pub use trainer::{Progress, ProgressSink, TrainOutcome, train};
 
@@ -47,4 +47,20 @@ pub enum TrainError {
     Checkpoint { path: String, message: String },
     #[error("a rollout worker thread stopped: {0}")]
     Worker(String),
+}
+
+/// Config errors keep their variants (`Config { path, message }`, `Invalid`, `Io`, ...) and
+/// messages; a learner setting out of range becomes `Learner`, as `Learner::new` reports it.
+impl From<config::ConfigError> for TrainError {
+    fn from(e: config::ConfigError) -> Self {
+        use config::ConfigError as E;
+        match e {
+            E::Config { path, message } => Self::Config { path, message },
+            E::Invalid(message) => Self::Invalid(message),
+            E::Io { path, message } => Self::Io { path, message },
+            E::Sim(e) => Self::Sim(e),
+            E::Scheduler(e) => Self::Scheduler(e),
+            E::Learner(e) => Self::Learner(e.into()),
+        }
+    }
 }

@@ -27,7 +27,7 @@ use sacmrl_learner::learner::{Learner, UpdateStats};
 use sacmrl_rollout::{MetaRollout, RolloutError, RolloutWorker, TaskSupplier};
 use sacmrl_scheduler::{Scheduler, SchedulerState, TaskSpec};
 
-use crate::{TrainConfig, TrainError};
+use crate::{BuildLearner as _, TrainConfig, TrainError};
 
 /// What the learner reports after each update.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -194,7 +194,10 @@ pub fn checkpoint_config(path: &Path) -> Result<TrainConfig, TrainError> {
     let dir = checkpoint_dir(path);
     let file = dir.join("config.toml");
     let text = std::fs::read_to_string(&file).map_err(|e| io_err(&file, e))?;
-    TrainConfig::from_toml_str(&text, &file.display().to_string())
+    Ok(TrainConfig::from_toml_str(
+        &text,
+        &file.display().to_string(),
+    )?)
 }
 
 /// The policy weights of a checkpoint (a checkpoint or run directory, or a `.sacmrlw` file).

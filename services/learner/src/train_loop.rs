@@ -11,11 +11,11 @@ use tokio::sync::mpsc;
 
 use sacmrl_learner::learner::Learner;
 use sacmrl_rollout::MetaRollout;
-use sacmrl_train::TrainConfig;
 use sacmrl_train::trainer::{
     Counters, Progress, batch_progress, checkpoint_dir, csv_row, load_learner_checkpoint,
     open_training_csv, write_checkpoint_with,
 };
+use sacmrl_train::{BuildLearner as _, TrainConfig};
 
 use crate::state::{Ingested, Shared, Snapshot, TrainProgress};
 

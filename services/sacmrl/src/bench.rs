@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::Subcommand;
 use rand::{Rng, SeedableRng};
 use sacmrl_sim::{BatchEnv, EnvConfig, FixedScenario, N_ACTIONS};
+use sacmrl_train::BuildLearner as _;
 use sacmrl_train::trainer::SharedScheduler;
 use serde::Serialize;
 

@@ -11,7 +11,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sacmrl_rollout::ActionSelection;
 use sacmrl_sim::{Controller, EnvConfig, Scenario};
 use sacmrl_train::trainer::{checkpoint_config, checkpoint_weights};
-use sacmrl_train::{EvalController, EvalReport, TrainConfig, evaluate, generate_maps, train};
+use sacmrl_train::{
+    BuildLearner as _, EvalController, EvalReport, TrainConfig, evaluate, generate_maps, train,
+};
 
 use crate::files;
 

@@ -188,17 +188,23 @@ fn dockerfile_defaults_parse_and_use_the_default_ports() {
     for arg in ["ARG RUST_IMAGE=rust:", "ARG DEBIAN_IMAGE=debian:"] {
         assert!(text.contains(arg), "sacmrl.Dockerfile lacks {arg}");
     }
-    // The rollout-worker stage starts from the plain runtime and copies nothing of libtorch.
-    assert!(text.contains("FROM runtime AS rollout-worker"));
-    let worker_stage = text
-        .split("AS rollout-worker")
-        .nth(1)
-        .and_then(|s| s.split("\nFROM ").next())
-        .unwrap();
-    assert!(
-        !worker_stage.to_lowercase().contains("torch"),
-        "the rollout-worker image must not carry libtorch"
-    );
+    // The rollout-worker and scheduler stages start from the plain runtime and copy nothing of
+    // libtorch (their binaries link none: `cargo tree` in the build and `ldd` in the image).
+    for stage in ["rollout-worker", "scheduler"] {
+        assert!(text.contains(&format!("FROM runtime AS {stage}\n")));
+        let body = text
+            .split(&format!("AS {stage}\n"))
+            .nth(1)
+            .and_then(|s| s.split("\nFROM ").next())
+            .unwrap();
+        let instructions = body.lines().filter(|l| !l.trim_start().starts_with('#'));
+        assert!(
+            !instructions
+                .into_iter()
+                .any(|l| l.to_lowercase().contains("torch")),
+            "the {stage} image must not carry libtorch"
+        );
+    }
 }
 
 // ------------------------------------------------------------------------------------------

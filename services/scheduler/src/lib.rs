@@ -25,12 +25,12 @@ use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 use tonic::{Request, Response, Status};
 
+use sacmrl_config::TrainConfig;
 use sacmrl_proto::net::unix_ms;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::scheduler_server::{Scheduler as SchedulerApi, SchedulerServer};
 use sacmrl_runtime::Shutdown;
 use sacmrl_scheduler::{Scheduler, SchedulerState};
-use sacmrl_train::TrainConfig;
 
 /// How a scheduler process runs.
 #[derive(Debug, Clone)]

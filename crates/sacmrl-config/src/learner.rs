@@ -1,0 +1,234 @@
+//! The learner's settings (`[learner]`): learning rates, GAE, batch shape, the SGMRA risk level
+//! and schedule, the device. The learner itself is `sacmrl_learner::learner`, which re-exports
+//! these types.
+
+use serde::{Deserialize, Serialize};
+
+use crate::objectives::{Baseline, InnerLossConfig, InvalidParameter, OuterCombination};
+
+/// A learner setting outside its range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LearnerConfigError {
+    #[error("learner config field `{field}` = {value}: {message}")]
+    Field {
+        field: &'static str,
+        value: String,
+        message: String,
+    },
+    /// A setting of `[learner.inner]` or `learner.outer`.
+    #[error(transparent)]
+    Parameter(#[from] InvalidParameter),
+}
+
+/// Where the learner runs (`sacmrl_learner::learner::DeviceChoiceExt::device` turns it into a tch
+/// device).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeviceChoice {
+    Cpu,
+    /// CUDA when present, else CPU.
+    Auto,
+    Cuda,
+}
+
+/// Hyperparameters of the learner. Defaults are the shipped ones; `configs/presets/paper.toml`
+/// holds the paper's Table 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Learning rate of the shared trunk (encoder, attention, GRU). Default 1e-3.
+    #[serde(default = "default_lr")]
+    pub lr_policy: f64,
+    /// Learning rate of the actor head. Default 1e-3.
+    #[serde(default = "default_lr")]
+    pub actor_lr: f64,
+    /// Learning rate of the critic head. Default 1e-3.
+    #[serde(default = "default_lr")]
+    pub critic_lr: f64,
+    /// Learning rate of the ATOC initiation gate (a classifier). Default 1e-3.
+    #[serde(default = "default_lr")]
+    pub classifier_lr: f64,
+    /// Discount γ. Default 0.99.
+    #[serde(default = "default_gamma")]
+    pub gamma: f64,
+    /// GAE λ. Default 0.95.
+    #[serde(default = "default_gae_lambda")]
+    pub gae_lambda: f64,
+    /// Passes over each batch. Default 4.
+    #[serde(default = "default_epochs")]
+    pub epochs: usize,
+    /// Chunks per minibatch. Default 32.
+    #[serde(default = "default_minibatch_chunks")]
+    pub minibatch_chunks: usize,
+    /// N: meta-rollouts (tasks) per update. Default 16.
+    #[serde(default = "default_meta_rollouts_per_update")]
+    pub meta_rollouts_per_update: usize,
+    /// Global gradient-norm clip. Default 0.5.
+    #[serde(default = "default_max_grad_norm")]
+    pub max_grad_norm: f64,
+    #[serde(default)]
+    pub inner: InnerLossConfig,
+    #[serde(default)]
+    pub outer: OuterCombination,
+    /// α_target of the CVaR objective. Default 0.2.
+    #[serde(default = "default_alpha")]
+    pub alpha: f64,
+    /// Share of training over which α anneals from 1 to `alpha` (soft risk). Default 0.8.
+    #[serde(default = "default_soft_risk_fraction")]
+    pub soft_risk_fraction: f64,
+    #[serde(default)]
+    pub baseline: Baseline,
+    /// Meta-rollouts whose oldest behaviour version lags the learner by more are dropped.
+    /// Default 4.
+    #[serde(default = "default_max_policy_lag")]
+    pub max_policy_lag: u64,
+    /// Default `cpu`.
+    #[serde(default = "default_device")]
+    pub device: DeviceChoice,
+    /// libtorch intra-op threads; 0 keeps libtorch's default (one per core). Several training
+    /// processes on one machine should use 1 each: oversubscribed threads made two concurrent
+    /// runs on 2 cores about 5× slower here. Default 0.
+    #[serde(default)]
+    pub torch_threads: usize,
+}
+
+fn default_lr() -> f64 {
+    1e-3
+}
+fn default_gamma() -> f64 {
+    0.99
+}
+fn default_gae_lambda() -> f64 {
+    0.95
+}
+fn default_epochs() -> usize {
+    4
+}
+fn default_minibatch_chunks() -> usize {
+    32
+}
+fn default_meta_rollouts_per_update() -> usize {
+    16
+}
+fn default_max_grad_norm() -> f64 {
+    0.5
+}
+fn default_alpha() -> f64 {
+    0.2
+}
+fn default_soft_risk_fraction() -> f64 {
+    0.8
+}
+fn default_max_policy_lag() -> u64 {
+    4
+}
+fn default_device() -> DeviceChoice {
+    DeviceChoice::Cpu
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        toml::from_str("").expect("the empty learner config is valid")
+    }
+}
+
+impl LearnerConfig {
+    pub fn validate(&self) -> Result<(), LearnerConfigError> {
+        let bad = |field: &'static str, value: String, message: &str| LearnerConfigError::Field {
+            field,
+            value,
+            message: message.into(),
+        };
+        for (field, v) in [
+            ("lr_policy", self.lr_policy),
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("classifier_lr", self.classifier_lr),
+            ("max_grad_norm", self.max_grad_norm),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(
+                    field,
+                    v.to_string(),
+                    "must be a positive finite number",
+                ));
+            }
+        }
+        for (field, v) in [
+            ("gamma", self.gamma),
+            ("gae_lambda", self.gae_lambda),
+            ("soft_risk_fraction", self.soft_risk_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(bad(field, v.to_string(), "must be in [0, 1]"));
+            }
+        }
+        if !(self.alpha > 0.0 && self.alpha <= 1.0) {
+            return Err(bad("alpha", self.alpha.to_string(), "must be in (0, 1]"));
+        }
+        for (field, v) in [
+            ("epochs", self.epochs),
+            ("minibatch_chunks", self.minibatch_chunks),
+            ("meta_rollouts_per_update", self.meta_rollouts_per_update),
+        ] {
+            if v == 0 {
+                return Err(bad(field, "0".into(), "must be ≥ 1"));
+            }
+        }
+        self.inner.validate()?;
+        self.outer.validate()?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_empty_learner_config_is_the_default_and_valid() {
+        let config = LearnerConfig::default();
+        assert_eq!(config, toml::from_str::<LearnerConfig>("").unwrap());
+        assert_eq!(config.device, DeviceChoice::Cpu);
+        assert_eq!(config.outer, OuterCombination::default());
+        config.validate().unwrap();
+        let error = toml::from_str::<LearnerConfig>("learning_rate = 0.1").unwrap_err();
+        assert!(error.to_string().contains("learning_rate"), "{error}");
+        let auto: LearnerConfig = toml::from_str("device = \"auto\"").unwrap();
+        assert_eq!(auto.device, DeviceChoice::Auto);
+    }
+
+    #[test]
+    fn validation_names_the_field_and_value() {
+        let bad = LearnerConfig {
+            gamma: 1.5,
+            ..LearnerConfig::default()
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "learner config field `gamma` = 1.5: must be in [0, 1]"
+        );
+        let bad = LearnerConfig {
+            epochs: 0,
+            ..LearnerConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(LearnerConfigError::Field {
+                field: "epochs",
+                ..
+            })
+        ));
+        let bad = LearnerConfig {
+            inner: InnerLossConfig {
+                entropy_coef: -1.0,
+                ..InnerLossConfig::default()
+            },
+            ..LearnerConfig::default()
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "`entropy_coef` = -1 is invalid, expected a finite number ≥ 0"
+        );
+    }
+}

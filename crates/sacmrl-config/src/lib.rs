@@ -1,0 +1,40 @@
+//! The training config as data: one TOML file with a section per role (`TrainConfig`), the
+//! `base` merging of presets, validation, and the roles' settings it is made of, the learner's
+//! included (`LearnerConfig`, `InnerLossConfig`, `OuterCombination`, `Baseline`,
+//! `DeviceChoice`).
+//!
+//! Design decisions:
+//! - No libtorch: the scheduler service loads, validates and serves this config without linking
+//!   tch. What needs tch (building the learner, the tch device of a `DeviceChoice`, combining
+//!   loss tensors) lives in `sacmrl-learner` and `sacmrl-train`, which re-export these types at
+//!   their old paths (`sacmrl_train::TrainConfig`, `sacmrl_learner::learner::LearnerConfig`, ...).
+//! - Errors carry the messages the crates that re-export them show; `sacmrl_train::TrainError`
+//!   converts from `ConfigError` variant by variant.
+
+pub mod learner;
+pub mod objectives;
+pub mod train;
+
+pub use learner::{DeviceChoice, LearnerConfig, LearnerConfigError};
+pub use objectives::{
+    Baseline, DEFAULT_SGMRA_COEF, InnerLossConfig, InvalidParameter, OuterCombination,
+};
+pub use train::{EvalSection, ModelSection, RunSection, TrainConfig};
+
+/// Errors of loading and validating a training config.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file or text (`path`) does not parse or does not validate.
+    #[error("config `{path}`: {message}")]
+    Config { path: String, message: String },
+    #[error("invalid config: {0}")]
+    Invalid(String),
+    #[error("`{path}`: {message}")]
+    Io { path: String, message: String },
+    #[error(transparent)]
+    Sim(#[from] sacmrl_sim::SimError),
+    #[error(transparent)]
+    Scheduler(#[from] sacmrl_scheduler::SchedulerError),
+    #[error(transparent)]
+    Learner(#[from] LearnerConfigError),
+}
