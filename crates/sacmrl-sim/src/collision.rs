@@ -5,11 +5,22 @@ use crate::vessel::VesselType;
 
 /// Closest approach of a relative position that moves linearly from `p0` to `p0 + d` over the
 /// step. Returns (squared minimum distance, the fraction τ ∈ [0, 1] of the step where it occurs).
+///
+/// τ = clamp(−(p0·d)/|d|², 0, 1); the division is skipped where the clamp decides (opening, or
+/// closest beyond the end of the step: most calls), which gives the same squared distance.
 #[inline]
 pub fn segment_min_distance_sq(p0x: f64, p0y: f64, dx: f64, dy: f64) -> (f64, f64) {
     let dd = dx * dx + dy * dy;
     let tau = if dd > 0.0 {
-        (-(p0x * dx + p0y * dy) / dd).clamp(0.0, 1.0)
+        let num = -(p0x * dx + p0y * dy);
+        if num <= 0.0 {
+            0.0
+        } else if num >= dd {
+            // The correctly rounded quotient of num ≥ dd > 0 is ≥ 1.
+            1.0
+        } else {
+            (num / dd).clamp(0.0, 1.0)
+        }
     } else {
         0.0
     };
@@ -72,6 +83,41 @@ mod tests {
         assert!((d2 - 25.0).abs() < 1e-9 && tau == 1.0);
         // No relative motion.
         assert_eq!(segment_min_distance_sq(3.0, 4.0, 0.0, 0.0), (25.0, 0.0));
+    }
+
+    /// Skipping the division where the clamp decides changes no squared distance: the same bits
+    /// as the plain clamped formula, over approaching, opening and passing relative motions.
+    #[test]
+    fn closest_approach_equals_the_plain_clamped_formula() {
+        let plain = |p0x: f64, p0y: f64, dx: f64, dy: f64| {
+            let dd = dx * dx + dy * dy;
+            let tau = if dd > 0.0 {
+                (-(p0x * dx + p0y * dy) / dd).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let (mx, my) = (p0x + tau * dx, p0y + tau * dy);
+            mx * mx + my * my
+        };
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for i in 0..100_000 {
+            let scale = [1.0, 100.0, 5000.0][i % 3];
+            let (p0x, p0y) = (next() * scale, next() * scale);
+            let (dx, dy) = match i % 4 {
+                // Straight at the other and beyond, or exactly onto it.
+                0 => (-p0x * (1.0 + next()), -p0y * (1.0 + next())),
+                1 => (-p0x, -p0y),
+                _ => (next() * scale, next() * scale),
+            };
+            let (d2, _) = segment_min_distance_sq(p0x, p0y, dx, dy);
+            assert_eq!(d2.to_bits(), plain(p0x, p0y, dx, dy).to_bits(), "case {i}");
+        }
     }
 
     #[test]

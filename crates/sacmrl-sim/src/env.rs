@@ -10,30 +10,43 @@
 //! are done (or, with none, all vessels), or at the step limit.
 //!
 //! Layout and order, chosen for speed (the results are those of stepping each episode on its
-//! own, bit for bit):
+//! own with the per-vessel formulas, bit for bit, on every CPU):
 //! - One array of slots over all episodes, each slot holding its vessel's whole state, so an
 //!   episode's vessels are one contiguous sub-slice (no per-variable bounds checks or pointer
 //!   set-up per episode); per-episode data (area, obstacles, counters) in small arrays.
-//! - A step runs in phases over all episodes: controls and dynamics of every moving vessel
-//!   first (in pairs through `vessel::integrate_pair`, vessels whose rudder reaches its command
-//!   within the step grouped together), then collisions, rewards, statuses and resets episode by
-//!   episode, then the observations of every slot in one pass. Vessels of different episodes
-//!   never interact, so only the order of independent work changes.
+//! - A step runs in phases over all episodes: controls of every moving vessel, then their
+//!   dynamics all at once (`vessel::VesselBatch`: the states as arrays, RK4 stage by stage in
+//!   loops over all vessels), then collisions and events episode by episode, the rewards of all
+//!   vessels at once (`RewardBatch`), statuses and episode ends, resets, and the observations
+//!   of every slot in one pass. Vessels of different episodes never interact, so only the
+//!   order of independent work changes.
+//! - The phases are compiled twice, for baseline x86-64 and for AVX2, and the CPU picks at run
+//!   time (`multiversion`). No FMA and no reassociation: every vector lane performs the scalar
+//!   operations in the scalar order, so both versions give the same bits.
+//! - Loops over many vessels with short bodies, rather than one long body per vessel: a
+//!   vessel's RK4 step or reward is a long chain of dependent operations, and short loops let
+//!   the processor overlap many vessels' chains (and the compiler use vector registers).
+//! - Work the results do not depend on is skipped: a separation's square root where it cannot
+//!   lower a minimum or count as a near miss, the closest-approach division where the clamp to
+//!   [0, 1] decides; the goal distance and δ/δ_max of the reward are reused by the observation.
 //! - Observations are computed only for slots with an acting policy vessel; others are zero.
 
 use std::sync::Arc;
 
+use multiversion::multiversion;
 use serde::{Deserialize, Serialize};
 
 use crate::collision::{in_domain_sc, segment_min_distance_sq};
-use crate::config::{DoneVessels, EnvConfig, RewardPreset, VesselCollisionModel};
+use crate::config::{DoneVessels, EnvConfig, RewardConfig, RewardPreset, VesselCollisionModel};
 use crate::error::{Result, SimError};
-use crate::obs::{OBSTACLE_FEATURES, OWN_FEATURES, TopK, VESSEL_FEATURES, obs_dim};
-use crate::reward::{RewardInputs, StepEvent, step_reward};
+use crate::obs::{
+    BOUNDARY_FEATURES, OBSTACLE_FEATURES, OWN_FEATURES, TopK, VESSEL_FEATURES, obs_dim,
+};
+use crate::reward::{RewardInputs, StepEvent, step_reward_scaled};
 use crate::risk::cpa_relative;
 use crate::scenario::{Controller, Scenario, WaterArea};
 use crate::units::{bearing_rad, deg_to_rad, fast_atan2, rad_to_deg, wrap_pi};
-use crate::vessel::{Dynamics, VesselState, integrate, integrate_pair};
+use crate::vessel::{Dynamics, VesselBatch, VesselState};
 
 /// The paper's action set (§3.2.2): rudder commands in degrees, negative = port.
 pub const RUDDER_ACTIONS_DEG: [f64; 5] = [-35.0, -15.0, 0.0, 15.0, 35.0];
@@ -165,8 +178,10 @@ struct Slot {
     goal_x_m: f64,
     goal_y_m: f64,
     goal_radius_m: f64,
-    /// Distance to the goal at the end of the last step.
+    /// Distance to the goal at the end of the last step (or at reset); the observation uses it.
     goal_distance_m: f64,
+    /// δ/δ_max at the end of the last step (or at reset); the observation uses it.
+    rudder_ratio: f64,
     length_m: f64,
     beam_m: f64,
     obstacle_clearance_m: f64,
@@ -216,6 +231,7 @@ impl Slot {
             goal_y_m: 0.0,
             goal_radius_m: 0.0,
             goal_distance_m: 0.0,
+            rudder_ratio: 0.0,
             length_m: 0.0,
             beam_m: 0.0,
             obstacle_clearance_m: 0.0,
@@ -240,7 +256,8 @@ impl Slot {
 
     #[inline(always)]
     fn active(&self) -> bool {
-        self.status == VesselStatus::Active
+        // A match on the discriminant, not the derived `==` (which also compares the payload).
+        matches!(self.status, VesselStatus::Active)
     }
 }
 
@@ -295,9 +312,11 @@ pub struct BatchEnv {
     obs_dim: usize,
     /// Per slot (n_envs * max_vessels).
     slots: Vec<Slot>,
-    /// Scratch: the slots that move in the current step, in order.
+    /// Scratch: the slots that move in the current step, in order, and their vessels as arrays.
     moving: Vec<u32>,
-    moving_split: Vec<u32>,
+    batch: VesselBatch,
+    /// Scratch: per slot, the inputs and results of this step's rewards.
+    rewards: RewardBatch,
     // Per episode.
     scenario: Vec<Option<Arc<Scenario>>>,
     n_vessels: Vec<usize>,
@@ -351,6 +370,7 @@ impl BatchEnv {
             y_min_m: 0.0,
             y_max_m: 1.0,
         };
+        let rewards = RewardBatch::new(n, &config.reward);
         let mut env = Self {
             config,
             n_envs,
@@ -358,7 +378,8 @@ impl BatchEnv {
             obs_dim,
             slots: vec![Slot::empty(); n],
             moving: Vec::with_capacity(n),
-            moving_split: Vec::with_capacity(n),
+            batch: VesselBatch::with_capacity(n),
+            rewards,
             scenario: vec![None; n_envs],
             n_vessels: vec![0; n_envs],
             area: vec![empty_area; n_envs],
@@ -438,6 +459,7 @@ impl BatchEnv {
             slot.goal_radius_m = spec.goal_radius_m;
             slot.goal_distance_m = norm(spec.goal_x_m - spec.x_m, spec.goal_y_m - spec.y_m);
             slot.dynamics = Dynamics::from_type(t);
+            slot.rudder_ratio = slot.state.rudder_rad / slot.dynamics.max_rudder_rad;
             slot.length_m = t.length_m;
             slot.beam_m = t.beam_m;
             slot.obstacle_clearance_m = self
@@ -538,13 +560,13 @@ impl BatchEnv {
             episode_done: vec![false; self.n_envs],
             finished: Vec::new(),
         };
-        self.write_observations(&mut out);
+        observe_all(self, &mut out);
         out
     }
 
     /// Observations of the current state (e.g. the first of an episode) into `out`.
     pub fn observe(&self, out: &mut StepOutput) {
-        self.write_observations(out);
+        observe_all(self, out);
     }
 
     /// Advances every running episode by one decision interval. `actions` has one entry per slot
@@ -592,14 +614,11 @@ impl BatchEnv {
         out.vessel_done.fill(false);
         out.truncated.fill(false);
         out.episode_done.fill(false);
-        self.integrate_all(actions);
+        // Dynamics, collisions, rewards and statuses of every running episode (compiled for the
+        // CPU's vector extensions where it has them), then summaries and resets in episode order.
+        advance(self, actions, out);
         for e in 0..self.n_envs {
-            if self.episode_over[e] {
-                continue;
-            }
-            let ended = self.step_episode(e, out);
-            if ended {
-                out.episode_done[e] = true;
+            if out.episode_done[e] {
                 out.finished.push(self.summary(e));
                 self.episode_over[e] = true;
                 if let Some(src) = source.as_deref_mut() {
@@ -610,32 +629,28 @@ impl BatchEnv {
         }
         // Observations of every episode after all have stepped (an episode's observation
         // depends on its own state only).
-        self.write_observations(out);
+        observe_all(self, out);
         Ok(())
     }
 
     /// Step 1 of every running episode, in one pass over the slots before anything else:
     /// controls (scripted controllers, policy actions) and dynamics. Vessels do not interact
     /// here, so doing all episodes first changes nothing but the order of independent work.
+    #[inline(always)]
     fn integrate_all(&mut self, actions: &[u8]) {
         let mv = self.max_vessels;
         let dt = self.config.time_step_s;
         let substeps = self.config.integration_substeps;
         let done = DoneRules::new(self.config.done_vessels);
-        let h = dt / f64::from(substeps);
         self.moving.clear();
-        self.moving_split.clear();
-        for (e, ((slots, actions), (&nv, &over))) in self
-            .slots
-            .chunks_exact_mut(mv)
-            .zip(actions.chunks_exact(mv))
-            .zip(self.n_vessels.iter().zip(&self.episode_over))
-            .enumerate()
-        {
-            if over {
+        for e in 0..self.n_envs {
+            if self.episode_over[e] {
                 continue;
             }
-            for (v, (slot, &action)) in slots[..nv].iter_mut().zip(&actions[..nv]).enumerate() {
+            let base = e * mv;
+            let nv = self.n_vessels[e];
+            let (slots, actions) = (&mut self.slots[base..base + nv], &actions[base..base + nv]);
+            for (v, (slot, &action)) in slots.iter_mut().zip(actions).enumerate() {
                 slot.x0 = slot.state.x_m;
                 slot.y0 = slot.state.y_m;
                 slot.event = StepEvent::None;
@@ -659,249 +674,283 @@ impl BatchEnv {
                         }
                     }
                 };
-                slot.command_rad = command;
                 slot.path_length_m += slot.speed_mps * dt;
-                // Vessels whose rudder reaches its command inside the (first) sub-step need a
-                // second RK4 phase: they go to the back, so that pairs mostly agree.
-                let d = &slot.dynamics;
-                let diff =
-                    command.clamp(-d.max_rudder_rad, d.max_rudder_rad) - slot.state.rudder_rad;
-                let split = diff != 0.0 && diff.abs() / d.rudder_rate_rad_per_s < h;
-                let i = (e * mv + v) as u32;
-                if split {
-                    self.moving_split.push(i);
-                } else {
-                    self.moving.push(i);
-                }
+                slot.command_rad = command;
+                self.moving.push((e * mv + v) as u32);
             }
         }
-        self.moving.extend_from_slice(&self.moving_split);
-        // The moving vessels in pairs (any two: they are independent), then the odd one.
-        let mut pairs = self.moving.chunks_exact(2);
-        for pair in &mut pairs {
-            let [a, b] = self
-                .slots
-                .get_disjoint_mut([pair[0] as usize, pair[1] as usize])
-                .expect("moving slots are distinct and in range");
-            integrate_pair(
-                [&a.dynamics, &b.dynamics],
-                [&mut a.state, &mut b.state],
-                [a.command_rad, b.command_rad],
-                [a.speed_mps, b.speed_mps],
-                dt,
-                substeps,
-            );
-        }
-        if let &[i] = pairs.remainder() {
-            let a = &mut self.slots[i as usize];
-            integrate(
-                &a.dynamics,
-                &mut a.state,
-                a.command_rad,
-                a.speed_mps,
-                dt,
-                substeps,
-            );
-        }
+        // Every moving vessel at once: gathered into arrays, integrated, written back.
+        gather_moving(&mut self.batch, &self.slots, &self.moving);
+        self.batch.integrate(dt, substeps);
+        scatter_moving(&self.batch, &mut self.slots, &self.moving);
     }
 
-    /// Steps 2–5 of episode `e` (after `integrate_all`); returns whether the episode ended.
+    /// Steps 2 and 3 of every running episode (after `integrate_all`): vessel–vessel
+    /// collisions, then obstacles, area and goal, and the inputs of the rewards.
     ///
     /// The episode's slots are taken as one sub-slice of length `n_vessels` and the config's
     /// switches are read once, so the per-vessel loops carry almost no bounds checks.
-    fn step_episode(&mut self, e: usize, out: &mut StepOutput) -> bool {
-        let base = e * self.max_vessels;
-        let nv = self.n_vessels[e];
+    #[inline(always)]
+    fn step_events(&mut self) {
+        let mv = self.max_vessels;
         let cfg = &self.config;
         let dt = cfg.time_step_s;
         let done = DoneRules::new(cfg.done_vessels);
-        let slots = &mut self.slots[base..base + nv];
-
-        // 2. Vessel–vessel: closest approach over the step.
         let collision = &cfg.collision;
         let sd2 = collision.safety_distance_m * collision.safety_distance_m;
         let near_d = cfg.reward.shaped.near_miss_distance_m;
-        for a in 0..nv {
-            let (head, tail) = slots.split_at_mut(a + 1);
-            let sa = &mut head[a];
-            if !(sa.active() || done.interact) {
+        let rw = &mut self.rewards;
+        let event_term = rw.event_term;
+        let n = self.slots.len();
+        let (rw_gdx, rw_gdy, rw_starboard, rw_ahead) = (
+            &mut rw.gdx[..n],
+            &mut rw.gdy[..n],
+            &mut rw.starboard[..n],
+            &mut rw.ahead[..n],
+        );
+        let (rw_before, rw_rudder, rw_near, rw_term, rw_collision) = (
+            &mut rw.before[..n],
+            &mut rw.rudder_fraction[..n],
+            &mut rw.near_miss[..n],
+            &mut rw.term[..n],
+            &mut rw.collision[..n],
+        );
+        for (e, all_slots) in self.slots.chunks_exact_mut(mv).enumerate() {
+            if self.episode_over[e] {
                 continue;
             }
-            for (k, sb) in tail.iter_mut().enumerate() {
-                if !(sb.active() || done.interact) {
+            let base = e * mv;
+            let nv = self.n_vessels[e];
+            let slots = &mut all_slots[..nv];
+
+            // 2. Vessel–vessel: closest approach over the step.
+            for a in 0..nv {
+                let (head, tail) = slots.split_at_mut(a + 1);
+                let sa = &mut head[a];
+                if !(sa.active() || done.interact) {
                     continue;
                 }
-                let b = a + 1 + k;
-                let (p0x, p0y) = (sb.x0 - sa.x0, sb.y0 - sa.y0);
-                let (p1x, p1y) = (sb.state.x_m - sa.state.x_m, sb.state.y_m - sa.state.y_m);
-                let (min_d2, tau) = segment_min_distance_sq(p0x, p0y, p1x - p0x, p1y - p0y);
-                let min_d = min_d2.sqrt();
-                sa.min_separation_m = sa.min_separation_m.min(min_d);
-                sb.min_separation_m = sb.min_separation_m.min(min_d);
-                if min_d < near_d {
-                    let w = 1.0 - min_d / near_d;
-                    sa.near_miss += w;
-                    sb.near_miss += w;
-                }
-                let hit = match collision.vessel_model {
-                    VesselCollisionModel::Circle => min_d2 < sd2,
-                    VesselCollisionModel::Domain => {
-                        let (mx, my) = (p0x + tau * (p1x - p0x), p0y + tau * (p1y - p0y));
-                        let sc = collision.domain_scale;
-                        in_domain_sc(
-                            sa.length_m,
-                            sa.beam_m,
-                            sc,
-                            sa.state.sin_psi,
-                            sa.state.cos_psi,
-                            mx,
-                            my,
-                        ) || in_domain_sc(
-                            sb.length_m,
-                            sb.beam_m,
-                            sc,
-                            sb.state.sin_psi,
-                            sb.state.cos_psi,
-                            -mx,
-                            -my,
-                        )
-                    }
-                };
-                if hit {
-                    if sa.active() && sa.event != StepEvent::VesselCollision {
-                        sa.event = StepEvent::VesselCollision;
-                        sa.collided_with = Some(b as u32);
-                    }
-                    if sb.active() && sb.event != StepEvent::VesselCollision {
-                        sb.event = StepEvent::VesselCollision;
-                        sb.collided_with = Some(a as u32);
-                    }
-                }
-            }
-        }
-
-        // 3. Obstacles, area, goal; 4. rewards and statuses.
-        let area = self.area[e];
-        let obstacles = &self.obstacles[e][..];
-        let reward_cfg = &cfg.reward;
-        let heading_always = match reward_cfg.preset {
-            RewardPreset::Paper => false,
-            RewardPreset::Shaped => reward_cfg.shaped.heading_weight != 0.0,
-        };
-        let s = base..base + nv;
-        let reward_out = &mut out.reward[s.clone()];
-        let done_out = &mut out.vessel_done[s.clone()];
-        let truncated_out = &mut out.truncated[s];
-        for ((slot, reward_out), done_out) in slots
-            .iter_mut()
-            .zip(reward_out.iter_mut())
-            .zip(done_out.iter_mut())
-        {
-            if !slot.active() {
-                continue;
-            }
-            let (x, y) = (slot.state.x_m, slot.state.y_m);
-            let (x0, y0) = (slot.x0, slot.y0);
-            let (dx, dy) = (x - x0, y - y0);
-            let step_len = slot.speed_mps * dt;
-            let mut ev = slot.event;
-            if ev == StepEvent::None {
-                let clearance = slot.obstacle_clearance_m;
-                for (k, o) in obstacles.iter().enumerate() {
-                    let r = o[2] + clearance;
-                    // Cheap rejection: farther than radius + step length at the start.
-                    let (sx, sy) = (x0 - o[0], y0 - o[1]);
-                    let reach = r + step_len;
-                    if sx * sx + sy * sy >= reach * reach {
+                for (k, sb) in tail.iter_mut().enumerate() {
+                    if !(sb.active() || done.interact) {
                         continue;
                     }
-                    let (min_d2, _) = segment_min_distance_sq(sx, sy, dx, dy);
-                    if min_d2 < r * r {
-                        ev = StepEvent::ObstacleCollision;
-                        slot.collided_with = Some(k as u32);
-                        break;
+                    let b = a + 1 + k;
+                    let (p0x, p0y) = (sb.x0 - sa.x0, sb.y0 - sa.y0);
+                    let (p1x, p1y) = (sb.state.x_m - sa.state.x_m, sb.state.y_m - sa.state.y_m);
+                    let (min_d2, tau) = segment_min_distance_sq(p0x, p0y, p1x - p0x, p1y - p0y);
+                    // The square root only where the separation can lower either minimum or count
+                    // as a near miss: beyond (1 + 1e-9)² times the largest of those squared, the
+                    // rounded root is larger than all three, so skipping it changes nothing.
+                    let t = sa.min_separation_m.max(sb.min_separation_m).max(near_d) * (1.0 + 1e-9);
+                    // Not `<`: a NaN takes the square root, as before.
+                    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+                    let maybe_closer = !(min_d2 >= t * t);
+                    if maybe_closer {
+                        let min_d = min_d2.sqrt();
+                        sa.min_separation_m = sa.min_separation_m.min(min_d);
+                        sb.min_separation_m = sb.min_separation_m.min(min_d);
+                        if min_d < near_d {
+                            let w = 1.0 - min_d / near_d;
+                            sa.near_miss += w;
+                            sb.near_miss += w;
+                        }
+                    }
+                    let hit = match collision.vessel_model {
+                        VesselCollisionModel::Circle => min_d2 < sd2,
+                        VesselCollisionModel::Domain => {
+                            let (mx, my) = (p0x + tau * (p1x - p0x), p0y + tau * (p1y - p0y));
+                            let sc = collision.domain_scale;
+                            in_domain_sc(
+                                sa.length_m,
+                                sa.beam_m,
+                                sc,
+                                sa.state.sin_psi,
+                                sa.state.cos_psi,
+                                mx,
+                                my,
+                            ) || in_domain_sc(
+                                sb.length_m,
+                                sb.beam_m,
+                                sc,
+                                sb.state.sin_psi,
+                                sb.state.cos_psi,
+                                -mx,
+                                -my,
+                            )
+                        }
+                    };
+                    if hit {
+                        if sa.active() && sa.event != StepEvent::VesselCollision {
+                            sa.event = StepEvent::VesselCollision;
+                            sa.collided_with = Some(b as u32);
+                        }
+                        if sb.active() && sb.event != StepEvent::VesselCollision {
+                            sb.event = StepEvent::VesselCollision;
+                            sb.collided_with = Some(a as u32);
+                        }
                     }
                 }
             }
-            if ev == StepEvent::None && !area.contains(x, y) {
-                ev = StepEvent::OutOfArea;
-            }
-            let (gx, gy, gr) = (slot.goal_x_m, slot.goal_y_m, slot.goal_radius_m);
-            let (gdx, gdy) = (gx - x, gy - y);
-            let goal_d = norm(gdx, gdy);
-            // The goal can only be reached when it was within radius + step length.
-            if ev == StepEvent::None && slot.goal_distance_m < gr + step_len {
-                let (min_d2, _) = segment_min_distance_sq(x0 - gx, y0 - gy, dx, dy);
-                if min_d2 < gr * gr {
-                    ev = StepEvent::GoalReached;
-                }
-            }
-            slot.event = ev;
-            // Δψ = bearing to goal − heading, from the goal vector in the own frame (one atan2, no
-            // wrapping needed): atan2(starboard, ahead).
-            // Only computed when the reward uses it.
-            let needs_heading = match reward_cfg.preset {
-                RewardPreset::Paper => ev != StepEvent::None && ev != StepEvent::GoalReached,
-                RewardPreset::Shaped => heading_always,
-            };
-            let heading_error = if needs_heading {
-                let (sp, cp) = (slot.state.sin_psi, slot.state.cos_psi);
-                fast_atan2(gdx * cp - gdy * sp, gdx * sp + gdy * cp)
-            } else {
-                0.0
-            };
-            let inputs = RewardInputs {
-                goal_distance_before_m: slot.goal_distance_m,
-                goal_distance_m: goal_d,
-                heading_error_rad: heading_error,
-                rudder_fraction: slot.state.rudder_rad.abs() / slot.dynamics.max_rudder_rad,
-                near_miss_sum: slot.near_miss,
-                event: ev,
-            };
-            let r = step_reward(reward_cfg, &inputs);
-            slot.goal_distance_m = goal_d;
-            slot.last_reward = r;
-            slot.episode_return += r;
-            slot.steps_active += 1;
-            *reward_out = r as f32;
-            let outcome = match ev {
-                StepEvent::None => None,
-                StepEvent::GoalReached => Some(Outcome::Goal),
-                StepEvent::VesselCollision => Some(Outcome::VesselCollision),
-                StepEvent::ObstacleCollision => Some(Outcome::ObstacleCollision),
-                StepEvent::OutOfArea => Some(Outcome::OutOfArea),
-            };
-            if let Some(o) = outcome {
-                slot.status = VesselStatus::Done(o);
-                *done_out = true;
-                if done.hold {
-                    slot.state.yaw_rate_rad_per_s = 0.0;
-                }
-            }
-        }
 
-        // 5. Step limit and episode end.
-        self.step_count[e] += 1;
-        let timed_out = self.step_count[e] >= self.max_steps[e];
-        if timed_out {
-            for ((slot, done_out), truncated_out) in slots
-                .iter_mut()
-                .zip(done_out.iter_mut())
-                .zip(truncated_out.iter_mut())
-            {
-                if slot.active() {
-                    slot.status = VesselStatus::Done(Outcome::Timeout);
-                    *done_out = true;
-                    *truncated_out = true;
+            // 3. Obstacles, area, goal: the events, and what the rewards need (computed for all
+            //    episodes at once by `rewards`).
+            let area = self.area[e];
+            let obstacles = &self.obstacles[e][..];
+            for (v, slot) in slots.iter_mut().enumerate() {
+                if !slot.active() {
+                    continue;
                 }
+                let i = base + v;
+                let (x, y) = (slot.state.x_m, slot.state.y_m);
+                let (x0, y0) = (slot.x0, slot.y0);
+                let (dx, dy) = (x - x0, y - y0);
+                let step_len = slot.speed_mps * dt;
+                let mut ev = slot.event;
+                if ev == StepEvent::None {
+                    let clearance = slot.obstacle_clearance_m;
+                    for (k, o) in obstacles.iter().enumerate() {
+                        let r = o[2] + clearance;
+                        // Cheap rejection: farther than radius + step length at the start.
+                        let (sx, sy) = (x0 - o[0], y0 - o[1]);
+                        let reach = r + step_len;
+                        if sx * sx + sy * sy >= reach * reach {
+                            continue;
+                        }
+                        let (min_d2, _) = segment_min_distance_sq(sx, sy, dx, dy);
+                        if min_d2 < r * r {
+                            ev = StepEvent::ObstacleCollision;
+                            slot.collided_with = Some(k as u32);
+                            break;
+                        }
+                    }
+                }
+                if ev == StepEvent::None && !area.contains(x, y) {
+                    ev = StepEvent::OutOfArea;
+                }
+                let (gx, gy, gr) = (slot.goal_x_m, slot.goal_y_m, slot.goal_radius_m);
+                let (gdx, gdy) = (gx - x, gy - y);
+                // The goal can only be reached when it was within radius + step length.
+                if ev == StepEvent::None && slot.goal_distance_m < gr + step_len {
+                    let (min_d2, _) = segment_min_distance_sq(x0 - gx, y0 - gy, dx, dy);
+                    if min_d2 < gr * gr {
+                        ev = StepEvent::GoalReached;
+                    }
+                }
+                slot.event = ev;
+                // δ/δ_max, kept for the observation (|δ|/δ_max = |δ/δ_max| exactly).
+                let rudder_ratio = slot.state.rudder_rad / slot.dynamics.max_rudder_rad;
+                slot.rudder_ratio = rudder_ratio;
+                // Δψ = bearing to goal − heading, from the goal vector in the own frame (one atan2,
+                // no wrapping needed): atan2(starboard, ahead).
+                let (sp, cp) = (slot.state.sin_psi, slot.state.cos_psi);
+                rw_gdx[i] = gdx;
+                rw_gdy[i] = gdy;
+                rw_starboard[i] = gdx * cp - gdy * sp;
+                rw_ahead[i] = gdx * sp + gdy * cp;
+                rw_before[i] = slot.goal_distance_m;
+                rw_rudder[i] = rudder_ratio.abs();
+                rw_near[i] = slot.near_miss;
+                rw_term[i] = event_term[ev as usize];
+                rw_collision[i] = if matches!(
+                    ev,
+                    StepEvent::VesselCollision
+                        | StepEvent::ObstacleCollision
+                        | StepEvent::OutOfArea
+                ) {
+                    u64::MAX
+                } else {
+                    0
+                };
             }
         }
-        let any_agent = slots.iter().any(|s| s.is_agent);
-        let all_done = slots
-            .iter()
-            .filter(|s| !any_agent || s.is_agent)
-            .all(|s| !s.active());
-        timed_out || all_done
+    }
+
+    /// Step 4 of every running episode, after [`RewardBatch::compute`]: rewards and statuses;
+    /// then step 5, the step limit and the episode's end (`out.episode_done`).
+    #[inline(always)]
+    fn finish_episodes(&mut self, out: &mut StepOutput) {
+        let mv = self.max_vessels;
+        let done = DoneRules::new(self.config.done_vessels);
+        let rw = &self.rewards;
+        for (e, ((((all_slots, goal_d), reward), (reward_out, done_out)), truncated_out)) in self
+            .slots
+            .chunks_exact_mut(mv)
+            .zip(rw.goal_d.chunks_exact(mv))
+            .zip(rw.reward.chunks_exact(mv))
+            .zip(
+                out.reward
+                    .chunks_exact_mut(mv)
+                    .zip(out.vessel_done.chunks_exact_mut(mv)),
+            )
+            .zip(out.truncated.chunks_exact_mut(mv))
+            .enumerate()
+        {
+            if self.episode_over[e] {
+                continue;
+            }
+            let nv = self.n_vessels[e];
+            let slots = &mut all_slots[..nv];
+            let (goal_d, reward) = (&goal_d[..nv], &reward[..nv]);
+            let (reward_out, done_out, truncated_out) = (
+                &mut reward_out[..nv],
+                &mut done_out[..nv],
+                &mut truncated_out[..nv],
+            );
+            for (((slot, reward_out), done_out), (&goal_d, &r)) in slots
+                .iter_mut()
+                .zip(reward_out.iter_mut())
+                .zip(done_out.iter_mut())
+                .zip(goal_d.iter().zip(reward))
+            {
+                if !slot.active() {
+                    continue;
+                }
+                slot.goal_distance_m = goal_d;
+                slot.last_reward = r;
+                slot.episode_return += r;
+                slot.steps_active += 1;
+                *reward_out = r as f32;
+                let outcome = match slot.event {
+                    StepEvent::None => None,
+                    StepEvent::GoalReached => Some(Outcome::Goal),
+                    StepEvent::VesselCollision => Some(Outcome::VesselCollision),
+                    StepEvent::ObstacleCollision => Some(Outcome::ObstacleCollision),
+                    StepEvent::OutOfArea => Some(Outcome::OutOfArea),
+                };
+                if let Some(o) = outcome {
+                    slot.status = VesselStatus::Done(o);
+                    *done_out = true;
+                    if done.hold {
+                        slot.state.yaw_rate_rad_per_s = 0.0;
+                    }
+                }
+            }
+
+            // 5. Step limit and episode end.
+            self.step_count[e] += 1;
+            let timed_out = self.step_count[e] >= self.max_steps[e];
+            if timed_out {
+                for ((slot, done_out), truncated_out) in slots
+                    .iter_mut()
+                    .zip(done_out.iter_mut())
+                    .zip(truncated_out.iter_mut())
+                {
+                    if slot.active() {
+                        slot.status = VesselStatus::Done(Outcome::Timeout);
+                        *done_out = true;
+                        *truncated_out = true;
+                    }
+                }
+            }
+            let any_agent = slots.iter().any(|s| s.is_agent);
+            let all_done = slots
+                .iter()
+                .filter(|s| !any_agent || s.is_agent)
+                .all(|s| !s.active());
+            if timed_out || all_done {
+                out.episode_done[e] = true;
+            }
+        }
     }
 
     fn summary(&self, e: usize) -> EpisodeSummary {
@@ -951,6 +1000,7 @@ impl BatchEnv {
     ///
     /// Every entry of an acting slot's vector is written exactly once (features, or zeros for
     /// empty vessel and obstacle entries), so the buffer is never cleared first.
+    #[inline(always)]
     fn write_observations(&self, out: &mut StepOutput) {
         let mv = self.max_vessels;
         let od = self.obs_dim;
@@ -961,20 +1011,17 @@ impl BatchEnv {
         let clip = oc.clip;
         let range2 = oc.sensor_range_m * oc.sensor_range_m;
         let done = DoneRules::new(self.config.done_vessels);
-        let own_end = OWN_FEATURES + crate::obs::BOUNDARY_FEATURES;
+        let own_end = OWN_FEATURES + BOUNDARY_FEATURES;
         let vessels_len = VESSEL_FEATURES * oc.nearest_vessels;
         let mut near = TopK::new(oc.nearest_vessels);
         let mut near_obs = TopK::new(oc.nearest_obstacles);
-        let c = |x: f64| clip_f32(x, clip);
+        let c = |x: f64| clamp_f32(x, -clip, clip);
 
-        // One chunking of the whole buffers (a division each), then `mv` slots per episode.
-        let mut obs_slots = out.obs.chunks_exact_mut(od);
-        for (e, (agent_active, all_slots)) in out
-            .agent_active
-            .chunks_exact_mut(mv)
-            .zip(self.slots.chunks_exact(mv))
-            .enumerate()
-        {
+        for e in 0..self.n_envs {
+            let base = e * mv;
+            let obs_e = &mut out.obs[base * od..(base + mv) * od];
+            let agent_active = &mut out.agent_active[base..base + mv];
+            let all_slots = &self.slots[base..base + mv];
             let area = self.area[e];
             let geom = self.geom[e];
             let (cx, cy, inv_hw, inv_hh) = (geom.cx, geom.cy, geom.inv_hw, geom.inv_hh);
@@ -983,42 +1030,41 @@ impl BatchEnv {
             let slots = &all_slots[..nv];
             let obstacles = &self.obstacles[e][..];
 
-            for (v, ((o, active), me)) in (&mut obs_slots)
-                .take(mv)
-                .zip(agent_active.iter_mut())
-                .zip(all_slots)
-                .enumerate()
-            {
+            for v in 0..mv {
+                let me = &all_slots[v];
+                let o = &mut obs_e[v * od..(v + 1) * od];
                 let acting = v < nv
                     && me.present
                     && me.is_agent
                     && me.controller == Controller::Policy
                     && me.active()
                     && !episode_over;
-                *active = acting;
+                agent_active[v] = acting;
                 if !acting {
                     o.fill(0.0);
                     continue;
                 }
                 let (own, rest) = o.split_at_mut(own_end);
                 let (vessel_part, obstacle_part) = rest.split_at_mut(vessels_len);
+                let own: &mut [f32; OWN_FEATURES + BOUNDARY_FEATURES] =
+                    own.try_into().expect("own features");
                 let s = &me.state;
                 let (sp, cp) = (s.sin_psi, s.cos_psi);
                 let (x, y) = (s.x_m, s.y_m);
                 let (gdx, gdy) = (me.goal_x_m - x, me.goal_y_m - y);
                 own[0] = sp as f32;
                 own[1] = cp as f32;
-                own[2] = c(s.rudder_rad / me.dynamics.max_rudder_rad);
+                own[2] = c(me.rudder_ratio);
                 own[3] = c((x - cx) * inv_hw);
                 own[4] = c((y - cy) * inv_hh);
                 own[5] = c((gdx * sp + gdy * cp) * d_scale);
                 own[6] = c((gdx * cp - gdy * sp) * d_scale);
-                own[7] = c(norm(gdx, gdy) * d_scale);
+                own[7] = c(me.goal_distance_m * d_scale);
                 own[8] = c(s.yaw_rate_rad_per_s / me.dynamics.max_yaw_rate_rad_per_s);
-                own[9] = ((area.x_max_m - x) * d_scale).clamp(0.0, 1.0) as f32;
-                own[10] = ((x - area.x_min_m) * d_scale).clamp(0.0, 1.0) as f32;
-                own[11] = ((area.y_max_m - y) * d_scale).clamp(0.0, 1.0) as f32;
-                own[12] = ((y - area.y_min_m) * d_scale).clamp(0.0, 1.0) as f32;
+                own[9] = clamp_f32((area.x_max_m - x) * d_scale, 0.0, 1.0);
+                own[10] = clamp_f32((x - area.x_min_m) * d_scale, 0.0, 1.0);
+                own[11] = clamp_f32((area.y_max_m - y) * d_scale, 0.0, 1.0);
+                own[12] = clamp_f32((y - area.y_min_m) * d_scale, 0.0, 1.0);
 
                 let (vx, vy) = (me.speed_mps * sp, me.speed_mps * cp);
                 near.clear();
@@ -1058,7 +1104,7 @@ impl BatchEnv {
                         c((rvx * cp - rvy * sp) * s_scale),
                         c(d2.sqrt() * d_scale),
                         c(cpa.dcpa_m * d_scale),
-                        (cpa.tcpa_s * t_scale).clamp(-1.0, 1.0) as f32,
+                        clamp_f32(cpa.tcpa_s * t_scale, -1.0, 1.0),
                     ];
                 }
 
@@ -1095,13 +1141,301 @@ impl BatchEnv {
     }
 }
 
-/// `x.clamp(-clip, clip) as f32` for a `clip` known to be positive (validated), without
-/// `f64::clamp`'s check of its bounds; NaN passes through as in `clamp`.
+/// The hot part of [`BatchEnv::step`]: dynamics of every moving vessel, then collisions,
+/// rewards and statuses episode by episode; sets `out.episode_done` for the episodes that end.
+/// Compiled twice, for baseline x86-64 and for AVX2, and dispatched on the CPU at run time. No
+/// FMA: every lane does exactly the scalar operations, so both versions give the same bits.
+#[multiversion(targets("x86_64+avx2"))]
+fn advance(env: &mut BatchEnv, actions: &[u8], out: &mut StepOutput) {
+    env.integrate_all(actions);
+    env.step_events();
+    env.rewards.compute(&env.config.reward, &env.slots);
+    env.finish_episodes(out);
+}
+
+/// [`BatchEnv::write_observations`], dispatched like [`advance`].
+#[multiversion(targets("x86_64+avx2"))]
+fn observe_all(env: &BatchEnv, out: &mut StepOutput) {
+    env.write_observations(out);
+}
+
+/// Per slot, what this step's reward needs and the reward itself, as arrays (entries of slots
+/// without an active vessel are stale and ignored), so that the goal distances, heading errors
+/// and rewards of all vessels run in vector instructions, with exactly the operations of
+/// `norm`, `fast_atan2` and `step_reward` per vessel.
+#[derive(Debug, Clone)]
+struct RewardBatch {
+    /// The shaped reward's term per [`StepEvent`] (as its discriminant).
+    event_term: [f64; 5],
+    gdx: Vec<f64>,
+    gdy: Vec<f64>,
+    /// The goal vector in the own frame: atan2(starboard, ahead) is the heading error.
+    starboard: Vec<f64>,
+    ahead: Vec<f64>,
+    before: Vec<f64>,
+    rudder_fraction: Vec<f64>,
+    near_miss: Vec<f64>,
+    /// `event_term` of the step's event.
+    term: Vec<f64>,
+    /// All ones for collision events (vessel, obstacle, out of area).
+    collision: Vec<u64>,
+    goal_d: Vec<f64>,
+    reward: Vec<f64>,
+}
+
+impl RewardBatch {
+    fn new(n: usize, cfg: &RewardConfig) -> Self {
+        let s = &cfg.shaped;
+        let v = |x: f64| vec![x; n];
+        Self {
+            event_term: [
+                0.0,
+                s.goal_bonus,
+                -s.vessel_collision_penalty,
+                -s.obstacle_collision_penalty,
+                -s.out_of_area_penalty,
+            ],
+            gdx: v(0.0),
+            gdy: v(0.0),
+            starboard: v(0.0),
+            // Not zero: a zero "ahead" would send never-used entries to the atan2 fix-up.
+            ahead: v(1.0),
+            before: v(0.0),
+            rudder_fraction: v(0.0),
+            near_miss: v(0.0),
+            term: v(0.0),
+            collision: vec![0; n],
+            goal_d: v(0.0),
+            reward: v(0.0),
+        }
+    }
+
+    /// Goal distances and rewards of every slot. A heading error whose atan2 has both arguments
+    /// zero (the vessel exactly on its goal) takes the library's atan2, as in `fast_atan2`, in a
+    /// scalar pass over the few slots concerned.
+    #[inline(always)]
+    fn compute(&mut self, cfg: &RewardConfig, slots: &[Slot]) {
+        let inv_scale = 1.0 / cfg.shaped.distance_scale_m;
+        let fixup = reward_lanes(
+            cfg,
+            inv_scale,
+            [&self.gdx, &self.gdy],
+            [&self.starboard, &self.ahead],
+            [
+                &self.before,
+                &self.rudder_fraction,
+                &self.near_miss,
+                &self.term,
+            ],
+            &self.collision,
+            &mut self.goal_d,
+            &mut self.reward,
+        );
+        if fixup {
+            for (i, slot) in slots.iter().enumerate() {
+                if slot.active() && self.starboard[i] == 0.0 && self.ahead[i] == 0.0 {
+                    self.reward[i] = self.scalar_reward(cfg, inv_scale, i, slot.event);
+                }
+            }
+        }
+    }
+
+    /// The reward of slot `i` through `fast_atan2` and `step_reward` themselves.
+    #[cold]
+    #[inline(never)]
+    fn scalar_reward(&self, cfg: &RewardConfig, inv_scale: f64, i: usize, ev: StepEvent) -> f64 {
+        let needs_heading = match cfg.preset {
+            RewardPreset::Paper => ev != StepEvent::None && ev != StepEvent::GoalReached,
+            RewardPreset::Shaped => cfg.shaped.heading_weight != 0.0,
+        };
+        let heading_error = if needs_heading {
+            fast_atan2(self.starboard[i], self.ahead[i])
+        } else {
+            0.0
+        };
+        let inputs = RewardInputs {
+            goal_distance_before_m: self.before[i],
+            goal_distance_m: self.goal_d[i],
+            heading_error_rad: heading_error,
+            rudder_fraction: self.rudder_fraction[i],
+            near_miss_sum: self.near_miss[i],
+            event: ev,
+        };
+        step_reward_scaled(cfg, inv_scale, &inputs)
+    }
+}
+
+/// The body of [`RewardBatch::compute`] over all slots; returns whether some entry needs the
+/// atan2 fix-up (both arguments zero where the heading error is used).
+#[allow(clippy::too_many_arguments)]
+#[multiversion(targets("x86_64+avx2"))]
+fn reward_lanes(
+    cfg: &RewardConfig,
+    inv_scale: f64,
+    goal: [&[f64]; 2],
+    frame: [&[f64]; 2],
+    inputs: [&[f64]; 4],
+    collision: &[u64],
+    goal_d: &mut [f64],
+    reward: &mut [f64],
+) -> bool {
+    let n = reward.len();
+    let [gdx, gdy] = goal;
+    let [starboard, ahead] = frame;
+    let [before, rudder_fraction, near_miss, term] = inputs;
+    let (gdx, gdy, starboard, ahead, before, rudder_fraction, near_miss, term, collision, goal_d) = (
+        &gdx[..n],
+        &gdy[..n],
+        &starboard[..n],
+        &ahead[..n],
+        &before[..n],
+        &rudder_fraction[..n],
+        &near_miss[..n],
+        &term[..n],
+        &collision[..n],
+        &mut goal_d[..n],
+    );
+    let mut fixup = false;
+    match cfg.preset {
+        RewardPreset::Shaped => {
+            let s = &cfg.shaped;
+            let heading = s.heading_weight != 0.0;
+            for i in 0..n {
+                let d = (gdx[i] * gdx[i] + gdy[i] * gdy[i]).sqrt();
+                goal_d[i] = d;
+                let (he, zero) = atan2_lane(starboard[i], ahead[i]);
+                let he = if heading { he } else { 0.0 };
+                fixup |= heading & zero;
+                let mut r = s.progress_weight * (before[i] - d) * inv_scale
+                    - s.distance_weight * d * inv_scale
+                    - s.heading_weight * he.abs() * std::f64::consts::FRAC_1_PI
+                    - s.rudder_weight * rudder_fraction[i]
+                    - s.near_miss_weight * near_miss[i]
+                    - s.step_penalty;
+                r += term[i];
+                reward[i] = r;
+            }
+        }
+        RewardPreset::Paper => {
+            let p = &cfg.paper;
+            for i in 0..n {
+                let d = (gdx[i] * gdx[i] + gdy[i] * gdy[i]).sqrt();
+                goal_d[i] = d;
+                let hit = collision[i] != 0;
+                let (he, zero) = atan2_lane(starboard[i], ahead[i]);
+                let he = if hit { he } else { 0.0 };
+                fixup |= hit & zero;
+                let r_dist = -d / p.distance_scale_m;
+                let r_angle = -he.abs();
+                reward[i] = if hit {
+                    r_dist + r_angle - p.lambda_collision
+                } else {
+                    r_dist
+                };
+            }
+        }
+    }
+    fixup
+}
+
+/// [`fast_atan2`] without its branches (selects instead), and whether both arguments are zero
+/// (then the value is not `fast_atan2`'s and the caller must take the library's).
 #[inline(always)]
-fn clip_f32(x: f64, clip: f64) -> f32 {
-    let x = if x < -clip { -clip } else { x };
-    let x = if x > clip { clip } else { x };
-    x as f32
+fn atan2_lane(y: f64, x: f64) -> (f64, bool) {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let swap = ay > ax;
+    let num = if swap { ax } else { ay };
+    let den = if swap { ay } else { ax };
+    let t = num / den;
+    let t2 = t * t;
+    const C: [f64; 7] = crate::units::FAST_ATAN2_COEFFS;
+    let r = t
+        * (C[0] + t2 * (C[1] + t2 * (C[2] + t2 * (C[3] + t2 * (C[4] + t2 * (C[5] + t2 * C[6]))))));
+    let r = if swap { FRAC_PI_2 - r } else { r };
+    let r = if x < 0.0 { PI - r } else { r };
+    (r.copysign(y), den == 0.0)
+}
+
+/// Copies the state, constants and command of the slots `moving` into the first entries of
+/// `batch`. One pass over arrays sliced to the same length, so no per-store bounds checks.
+#[inline(always)]
+fn gather_moving(batch: &mut VesselBatch, slots: &[Slot], moving: &[u32]) {
+    let m = moving.len();
+    batch.set_len(m);
+    let (x, y, psi, sin, cos, r, d) = (
+        &mut batch.x_m[..m],
+        &mut batch.y_m[..m],
+        &mut batch.heading_rad[..m],
+        &mut batch.sin_psi[..m],
+        &mut batch.cos_psi[..m],
+        &mut batch.yaw_rate_rad_per_s[..m],
+        &mut batch.rudder_rad[..m],
+    );
+    let (gain, inv_t, n3, max_d, rate, max_r, speed, command) = (
+        &mut batch.gain_per_s[..m],
+        &mut batch.inv_time_constant_per_s[..m],
+        &mut batch.n3_s2[..m],
+        &mut batch.max_rudder_rad[..m],
+        &mut batch.rudder_rate_rad_per_s[..m],
+        &mut batch.max_yaw_rate_rad_per_s[..m],
+        &mut batch.speed_mps[..m],
+        &mut batch.command_rad[..m],
+    );
+    for (j, &i) in moving.iter().enumerate() {
+        let slot = &slots[i as usize];
+        let (st, dy) = (&slot.state, &slot.dynamics);
+        x[j] = st.x_m;
+        y[j] = st.y_m;
+        psi[j] = st.heading_rad;
+        sin[j] = st.sin_psi;
+        cos[j] = st.cos_psi;
+        r[j] = st.yaw_rate_rad_per_s;
+        d[j] = st.rudder_rad;
+        gain[j] = dy.gain_per_s;
+        inv_t[j] = dy.inv_time_constant_per_s;
+        n3[j] = dy.n3_s2;
+        max_d[j] = dy.max_rudder_rad;
+        rate[j] = dy.rudder_rate_rad_per_s;
+        max_r[j] = dy.max_yaw_rate_rad_per_s;
+        speed[j] = slot.speed_mps;
+        command[j] = slot.command_rad;
+    }
+}
+
+/// Writes the integrated states of `batch` back into the slots `moving`.
+#[inline(always)]
+fn scatter_moving(batch: &VesselBatch, slots: &mut [Slot], moving: &[u32]) {
+    let m = moving.len();
+    let (x, y, psi, sin, cos, r, d) = (
+        &batch.x_m[..m],
+        &batch.y_m[..m],
+        &batch.heading_rad[..m],
+        &batch.sin_psi[..m],
+        &batch.cos_psi[..m],
+        &batch.yaw_rate_rad_per_s[..m],
+        &batch.rudder_rad[..m],
+    );
+    for (j, &i) in moving.iter().enumerate() {
+        slots[i as usize].state = VesselState {
+            x_m: x[j],
+            y_m: y[j],
+            heading_rad: psi[j],
+            sin_psi: sin[j],
+            cos_psi: cos[j],
+            yaw_rate_rad_per_s: r[j],
+            rudder_rad: d[j],
+        };
+    }
+}
+
+/// `x.clamp(lo, hi) as f32` without `f64::clamp`'s check of its bounds (NaN passes through as
+/// in `clamp`).
+#[inline(always)]
+fn clamp_f32(x: f64, lo: f64, hi: f64) -> f32 {
+    let v = if x < lo { lo } else { x };
+    let v = if v > hi { hi } else { v };
+    v as f32
 }
 
 #[cfg(test)]
@@ -1374,6 +1708,100 @@ mod tests {
         assert!(o[21..37].iter().all(|&f| f == 0.0));
         // scripted slot gets no observation
         assert!(!out.agent_active[1] && out.agent_active[0]);
+    }
+
+    /// The rewards of all vessels at once equal `step_reward` of each, bit for bit: both
+    /// presets, with and without the heading term, every event, and vessels exactly on their
+    /// goal (the atan2 fix-up).
+    #[test]
+    fn reward_batch_equals_step_reward() {
+        use crate::reward::step_reward;
+        let events = [
+            StepEvent::None,
+            StepEvent::GoalReached,
+            StepEvent::VesselCollision,
+            StepEvent::ObstacleCollision,
+            StepEvent::OutOfArea,
+        ];
+        let mut seed = 0x1234_5678_9abc_def1u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for (preset, heading_weight) in [
+            (RewardPreset::Shaped, 0.02),
+            (RewardPreset::Shaped, 0.0),
+            (RewardPreset::Paper, 0.02),
+        ] {
+            let mut cfg = EnvConfig::default().reward;
+            cfg.preset = preset;
+            cfg.shaped.heading_weight = heading_weight;
+            let n = 37;
+            let mut batch = RewardBatch::new(n, &cfg);
+            let mut slots = vec![Slot::empty(); n];
+            for (i, slot) in slots.iter_mut().enumerate() {
+                slot.status = VesselStatus::Active;
+                let ev = events[i % events.len()];
+                slot.event = ev;
+                let (gdx, gdy) = if i % 7 == 3 {
+                    (0.0, 0.0)
+                } else {
+                    (next() * 8000.0, next() * 8000.0)
+                };
+                let (sp, cp) = (next() * 2.0).sin_cos();
+                batch.gdx[i] = gdx;
+                batch.gdy[i] = gdy;
+                batch.starboard[i] = gdx * cp - gdy * sp;
+                batch.ahead[i] = gdx * sp + gdy * cp;
+                batch.before[i] = (next() + 0.5) * 5000.0;
+                batch.rudder_fraction[i] = next().abs() * 2.0;
+                batch.near_miss[i] = next().abs();
+                batch.term[i] = batch.event_term[ev as usize];
+                batch.collision[i] = if matches!(
+                    ev,
+                    StepEvent::VesselCollision
+                        | StepEvent::ObstacleCollision
+                        | StepEvent::OutOfArea
+                ) {
+                    u64::MAX
+                } else {
+                    0
+                };
+            }
+            batch.compute(&cfg, &slots);
+            for (i, slot) in slots.iter().enumerate() {
+                let ev = slot.event;
+                let needs_heading = match preset {
+                    RewardPreset::Paper => ev != StepEvent::None && ev != StepEvent::GoalReached,
+                    RewardPreset::Shaped => heading_weight != 0.0,
+                };
+                let goal_d = norm(batch.gdx[i], batch.gdy[i]);
+                let inputs = RewardInputs {
+                    goal_distance_before_m: batch.before[i],
+                    goal_distance_m: goal_d,
+                    heading_error_rad: if needs_heading {
+                        fast_atan2(batch.starboard[i], batch.ahead[i])
+                    } else {
+                        0.0
+                    },
+                    rudder_fraction: batch.rudder_fraction[i],
+                    near_miss_sum: batch.near_miss[i],
+                    event: ev,
+                };
+                assert_eq!(
+                    batch.goal_d[i].to_bits(),
+                    goal_d.to_bits(),
+                    "{preset:?} {i}"
+                );
+                assert_eq!(
+                    batch.reward[i].to_bits(),
+                    step_reward(&cfg, &inputs).to_bits(),
+                    "{preset:?} heading {heading_weight} slot {i} {ev:?}"
+                );
+            }
+        }
     }
 
     #[test]

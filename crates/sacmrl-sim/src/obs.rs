@@ -91,6 +91,7 @@ pub(crate) struct TopK {
 impl TopK {
     #[inline(always)]
     pub(crate) fn new(k: usize) -> Self {
+        assert!(k <= 16, "at most 16 entries (validated by the config)");
         Self {
             keys: [0.0; 16],
             items: [0; 16],
@@ -99,26 +100,28 @@ impl TopK {
         }
     }
 
+    /// Inserts `key` in order (after equal keys), dropping the largest when full. Indices are
+    /// masked to the arrays' size (they are below 16 anyway, as `k` ≤ 16), which removes the
+    /// bounds checks from the insertion loop.
     #[inline(always)]
     pub(crate) fn push(&mut self, key: f64, item: u32) {
-        if self.k == 0 || (self.len == self.k && key >= self.keys[self.len - 1]) {
-            return;
+        let k = self.k;
+        let mut len = self.len;
+        if len == k {
+            if k == 0 || key >= self.keys[(k - 1) & 15] {
+                return;
+            }
+            len = k - 1;
         }
-        let mut pos = if self.len < self.k {
-            self.len
-        } else {
-            self.k - 1
-        };
-        while pos > 0 && self.keys[pos - 1] > key {
-            self.keys[pos] = self.keys[pos - 1];
-            self.items[pos] = self.items[pos - 1];
+        let mut pos = len & 15;
+        while pos > 0 && self.keys[(pos - 1) & 15] > key {
+            self.keys[pos] = self.keys[(pos - 1) & 15];
+            self.items[pos] = self.items[(pos - 1) & 15];
             pos -= 1;
         }
         self.keys[pos] = key;
         self.items[pos] = item;
-        if self.len < self.k {
-            self.len += 1;
-        }
+        self.len = len + 1;
     }
 
     /// Forgets every key (the buffers are reused, not cleared).

@@ -47,6 +47,17 @@ pub struct RewardInputs {
 
 /// One vessel's reward for one step.
 pub fn step_reward(cfg: &RewardConfig, i: &RewardInputs) -> f64 {
+    step_reward_scaled(cfg, 1.0 / cfg.shaped.distance_scale_m, i)
+}
+
+/// [`step_reward`] with `inv_shaped_scale = 1 / cfg.shaped.distance_scale_m` computed once by
+/// the caller instead of once per vessel and step (the same value, so the same reward).
+#[inline]
+pub(crate) fn step_reward_scaled(
+    cfg: &RewardConfig,
+    inv_shaped_scale: f64,
+    i: &RewardInputs,
+) -> f64 {
     match cfg.preset {
         RewardPreset::Paper => {
             let p = &cfg.paper;
@@ -62,7 +73,7 @@ pub fn step_reward(cfg: &RewardConfig, i: &RewardInputs) -> f64 {
         }
         RewardPreset::Shaped => {
             let s = &cfg.shaped;
-            let inv_scale = 1.0 / s.distance_scale_m;
+            let inv_scale = inv_shaped_scale;
             let mut r =
                 s.progress_weight * (i.goal_distance_before_m - i.goal_distance_m) * inv_scale
                     - s.distance_weight * i.goal_distance_m * inv_scale

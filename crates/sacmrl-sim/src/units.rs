@@ -71,6 +71,18 @@ pub fn sin_cos_small(a: f64) -> (f64, f64) {
     (sin, cos)
 }
 
+/// Near-minimax odd polynomial for atan(t) on [0, 1] (iteratively reweighted least squares,
+/// max error 2.5e-7 rad): the coefficients of t, t³, …, t¹³ in [`fast_atan2`].
+pub(crate) const FAST_ATAN2_COEFFS: [f64; 7] = [
+    0.999_996_112_550_805_7,
+    -0.333_173_713_685_502_75,
+    0.198_078_460_350_879_56,
+    -0.132_334_597_733_279_7,
+    0.079_625_848_500_438_69,
+    -0.033_606_129_638_878_13,
+    0.006_812_431_438_601_795,
+];
+
 /// atan2 by a minimax polynomial on [0, 1] after octant reduction: absolute error below 3e-7
 /// rad (2e-5 degrees), several times faster than the library call. Odd in `y`, so mirrored
 /// inputs give exactly mirrored angles. Used where the simulator needs an angle for a reward
@@ -90,17 +102,7 @@ pub fn fast_atan2(y: f64, x: f64) -> f64 {
     }
     let t = num / den;
     let t2 = t * t;
-    // Near-minimax odd polynomial for atan(t) on [0, 1] (iteratively reweighted least squares,
-    // max error 2.5e-7 rad).
-    const C: [f64; 7] = [
-        0.999_996_112_550_805_7,
-        -0.333_173_713_685_502_75,
-        0.198_078_460_350_879_56,
-        -0.132_334_597_733_279_7,
-        0.079_625_848_500_438_69,
-        -0.033_606_129_638_878_13,
-        0.006_812_431_438_601_795,
-    ];
+    const C: [f64; 7] = FAST_ATAN2_COEFFS;
     let mut r = t
         * (C[0] + t2 * (C[1] + t2 * (C[2] + t2 * (C[3] + t2 * (C[4] + t2 * (C[5] + t2 * C[6]))))));
     if swap {

@@ -13,12 +13,14 @@
 //! command along the exact rate-limited ramp inside the sub-step. The sines and cosines RK4 needs
 //! at the intermediate headings are obtained by rotating the carried (sin ψ, cos ψ) by the small
 //! heading increments (Taylor series, exact to 1e-13), which keeps a step free of library trig
-//! calls; see `units::sin_cos_small`. `integrate_pair` advances two vessels at once in the two
-//! lanes of SSE2 registers with exactly the scalar operations, so its results equal `integrate`'s
-//! bit for bit.
+//! calls; see `units::sin_cos_small`. `VesselBatch` advances many vessels at once, stage by
+//! stage in loops over all of them (vector instructions, AVX2 where the CPU has it), with
+//! exactly the scalar operations per vessel, so its results equal `integrate`'s bit for bit.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+use multiversion::multiversion;
 
 use crate::error::{Result, SimError};
 use crate::units::{deg_to_rad, sin_cos_small};
@@ -321,110 +323,526 @@ fn rk4_phase(d: &Dynamics, s: &mut VesselState, speed_mps: f64, h: f64, slope: f
     s.rudder_rad = d_full;
 }
 
-/// Two lanes of `f64` with element-wise arithmetic: the two vessels of [`integrate_pair`]. Each
-/// lane performs exactly the operations of the scalar code in the same order (no fused or
-/// reassociated arithmetic), so results are bit-identical to [`integrate`]; the compiler turns
-/// the pairs into SSE2 vector instructions.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct F2([f64; 2]);
-
-impl F2 {
-    #[inline(always)]
-    fn splat(x: f64) -> Self {
-        Self([x, x])
-    }
-    #[inline(always)]
-    fn abs(self) -> Self {
-        Self([self.0[0].abs(), self.0[1].abs()])
-    }
+/// Many vessels' states and constants, one array per quantity, and the integrator that advances
+/// them together: [`integrate`] for every vessel `j < len`, bit for bit.
+///
+/// Each RK4 phase runs as three loops over all vessels (yaw-rate stages, the sines and cosines
+/// of the heading increments, then position and heading), each with the exact operations of
+/// the scalar code per vessel. Short loop bodies over independent vessels let the compiler use
+/// vector registers (two or four vessels per instruction) and let the processor overlap many
+/// vessels' dependency chains; one vessel's RK4 is a long chain of dependent operations. A
+/// sub-step in which some rudder reaches its command gets a second phase over all vessels,
+/// kept only where the rudder did; the rare vessel with a heading increment beyond the series'
+/// range gets the library's sine and cosine in a separate pass, as in `sin_cos_small`.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct VesselBatch {
+    len: usize,
+    // State (in and out).
+    pub(crate) x_m: Vec<f64>,
+    pub(crate) y_m: Vec<f64>,
+    pub(crate) heading_rad: Vec<f64>,
+    pub(crate) sin_psi: Vec<f64>,
+    pub(crate) cos_psi: Vec<f64>,
+    pub(crate) yaw_rate_rad_per_s: Vec<f64>,
+    pub(crate) rudder_rad: Vec<f64>,
+    // Constants of each vessel and its command for this step (in).
+    pub(crate) gain_per_s: Vec<f64>,
+    pub(crate) inv_time_constant_per_s: Vec<f64>,
+    pub(crate) n3_s2: Vec<f64>,
+    pub(crate) max_rudder_rad: Vec<f64>,
+    pub(crate) rudder_rate_rad_per_s: Vec<f64>,
+    pub(crate) max_yaw_rate_rad_per_s: Vec<f64>,
+    pub(crate) speed_mps: Vec<f64>,
+    pub(crate) command_rad: Vec<f64>,
+    // Scratch of a sub-step.
+    h1: Vec<f64>,
+    h2: Vec<f64>,
+    slope: Vec<f64>,
+    /// All ones where the rudder reaches its command inside the sub-step, zero elsewhere (a bit
+    /// mask, so that the second phase's selection stays vectorisable).
+    split: Vec<u64>,
+    angle: [Vec<f64>; 4],
+    sin_a: [Vec<f64>; 4],
+    cos_a: [Vec<f64>; 4],
+    yaw_rate_new: Vec<f64>,
+    rudder_new: Vec<f64>,
 }
 
-macro_rules! f2_op {
-    ($tr:ident, $f:ident, $op:tt) => {
-        impl std::ops::$tr for F2 {
-            type Output = F2;
-            #[inline(always)]
-            fn $f(self, o: F2) -> F2 {
-                F2([self.0[0] $op o.0[0], self.0[1] $op o.0[1]])
+/// Which RK4 phase of a sub-step a pass computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// From the current rudder angle, moving at `slope`, for `h1`; every vessel takes it.
+    First,
+    /// From the commanded angle, held, for `h2`; only vessels whose rudder reached its command
+    /// inside the sub-step (`split`) take it.
+    Second,
+}
+
+impl VesselBatch {
+    /// Room for `n` vessels.
+    pub(crate) fn with_capacity(n: usize) -> Self {
+        let v = || vec![0.0; n];
+        Self {
+            len: 0,
+            x_m: v(),
+            y_m: v(),
+            heading_rad: v(),
+            sin_psi: v(),
+            cos_psi: v(),
+            yaw_rate_rad_per_s: v(),
+            rudder_rad: v(),
+            gain_per_s: v(),
+            inv_time_constant_per_s: v(),
+            n3_s2: v(),
+            max_rudder_rad: v(),
+            rudder_rate_rad_per_s: v(),
+            max_yaw_rate_rad_per_s: v(),
+            speed_mps: v(),
+            command_rad: v(),
+            h1: v(),
+            h2: v(),
+            slope: v(),
+            split: vec![0; n],
+            angle: [v(), v(), v(), v()],
+            sin_a: [v(), v(), v(), v()],
+            cos_a: [v(), v(), v(), v()],
+            yaw_rate_new: v(),
+            rudder_new: v(),
+        }
+    }
+
+    /// Sets the number of vessels, whose entries the caller has written or will write (at most
+    /// the capacity).
+    #[inline]
+    pub(crate) fn set_len(&mut self, n: usize) {
+        assert!(n <= self.x_m.len(), "batch capacity");
+        self.len = n;
+    }
+
+    /// Appends a vessel; the batch must have room.
+    #[cfg(test)]
+    pub(crate) fn push(&mut self, d: &Dynamics, s: &VesselState, command_rad: f64, speed_mps: f64) {
+        let j = self.len;
+        self.x_m[j] = s.x_m;
+        self.y_m[j] = s.y_m;
+        self.heading_rad[j] = s.heading_rad;
+        self.sin_psi[j] = s.sin_psi;
+        self.cos_psi[j] = s.cos_psi;
+        self.yaw_rate_rad_per_s[j] = s.yaw_rate_rad_per_s;
+        self.rudder_rad[j] = s.rudder_rad;
+        self.gain_per_s[j] = d.gain_per_s;
+        self.inv_time_constant_per_s[j] = d.inv_time_constant_per_s;
+        self.n3_s2[j] = d.n3_s2;
+        self.max_rudder_rad[j] = d.max_rudder_rad;
+        self.rudder_rate_rad_per_s[j] = d.rudder_rate_rad_per_s;
+        self.max_yaw_rate_rad_per_s[j] = d.max_yaw_rate_rad_per_s;
+        self.speed_mps[j] = speed_mps;
+        self.command_rad[j] = command_rad;
+        self.len = j + 1;
+    }
+
+    /// The state of vessel `j`.
+    #[cfg(test)]
+    pub(crate) fn state(&self, j: usize) -> VesselState {
+        VesselState {
+            x_m: self.x_m[j],
+            y_m: self.y_m[j],
+            heading_rad: self.heading_rad[j],
+            sin_psi: self.sin_psi[j],
+            cos_psi: self.cos_psi[j],
+            yaw_rate_rad_per_s: self.yaw_rate_rad_per_s[j],
+            rudder_rad: self.rudder_rad[j],
+        }
+    }
+
+    /// [`integrate`] of every vessel in the batch by `dt_s` in `substeps` sub-steps.
+    #[inline(always)]
+    pub(crate) fn integrate(&mut self, dt_s: f64, substeps: u32) {
+        let n = self.len;
+        if n == 0 {
+            return;
+        }
+        clamp_commands(&mut self.command_rad[..n], &self.max_rudder_rad[..n]);
+        let h = dt_s / f64::from(substeps);
+        for _ in 0..substeps {
+            let splits = plan_substep(
+                h,
+                &self.command_rad[..n],
+                &self.rudder_rad[..n],
+                &self.rudder_rate_rad_per_s[..n],
+                &mut self.h1[..n],
+                &mut self.h2[..n],
+                &mut self.slope[..n],
+                &mut self.split[..n],
+            );
+            if splits {
+                self.phase(Phase::First);
+                self.phase(Phase::Second);
+            } else {
+                self.phase(Phase::First);
             }
         }
-    };
-}
-f2_op!(Add, add, +);
-f2_op!(Sub, sub, -);
-f2_op!(Mul, mul, *);
-
-/// The per-lane numbers one RK4 phase needs, gathered from two [`Dynamics`].
-#[derive(Debug, Clone, Copy)]
-struct Dynamics2 {
-    gain_per_s: F2,
-    inv_time_constant_per_s: F2,
-    n3_s2: F2,
-    max_yaw_rate_rad_per_s: F2,
-}
-
-impl Dynamics2 {
-    #[inline(always)]
-    fn yaw_acceleration(&self, r: F2, rudder: F2) -> F2 {
-        (self.gain_per_s * rudder - r - self.n3_s2 * r * r * r) * self.inv_time_constant_per_s
     }
-}
 
-/// Two [`VesselState`]s, lane by lane.
-#[derive(Debug, Clone, Copy)]
-struct State2 {
-    x_m: F2,
-    y_m: F2,
-    heading_rad: F2,
-    sin_psi: F2,
-    cos_psi: F2,
-    yaw_rate_rad_per_s: F2,
-    rudder_rad: F2,
-}
-
-impl State2 {
+    /// One RK4 phase ([`rk4_phase`]) of every vessel.
     #[inline(always)]
-    fn gather(a: &VesselState, b: &VesselState) -> Self {
-        Self {
-            x_m: F2([a.x_m, b.x_m]),
-            y_m: F2([a.y_m, b.y_m]),
-            heading_rad: F2([a.heading_rad, b.heading_rad]),
-            sin_psi: F2([a.sin_psi, b.sin_psi]),
-            cos_psi: F2([a.cos_psi, b.cos_psi]),
-            yaw_rate_rad_per_s: F2([a.yaw_rate_rad_per_s, b.yaw_rate_rad_per_s]),
-            rudder_rad: F2([a.rudder_rad, b.rudder_rad]),
+    fn phase(&mut self, phase: Phase) {
+        let n = self.len;
+        let second = phase == Phase::Second;
+        let h = if second { &self.h2[..n] } else { &self.h1[..n] };
+        let d_start = if second {
+            &self.command_rad[..n]
+        } else {
+            &self.rudder_rad[..n]
+        };
+        let [a1, a2, a3, a4] = &mut self.angle;
+        // 1. Yaw-rate stages: heading increments, new yaw rate and rudder angle.
+        yaw_stages(
+            second,
+            &h[..n],
+            &self.slope[..n],
+            &d_start[..n],
+            &self.yaw_rate_rad_per_s[..n],
+            &self.gain_per_s[..n],
+            &self.inv_time_constant_per_s[..n],
+            &self.n3_s2[..n],
+            &self.max_yaw_rate_rad_per_s[..n],
+            [&mut a1[..n], &mut a2[..n], &mut a3[..n], &mut a4[..n]],
+            &mut self.yaw_rate_new[..n],
+            &mut self.rudder_new[..n],
+        );
+        // 2. Sines and cosines of the four increments by the series of `sin_cos_small`, then
+        //    the library for any beyond its range.
+        for k in 0..4 {
+            let (a, sin, cos) = (
+                &self.angle[k][..n],
+                &mut self.sin_a[k][..n],
+                &mut self.cos_a[k][..n],
+            );
+            if sin_cos_stage(a, sin, cos) {
+                sin_cos_fixup(a, sin, cos);
+            }
+        }
+        // 3. Position, heading (sine, cosine, angle), yaw rate and rudder; in the second phase
+        //    only for vessels that split.
+        let [sa, sb, sc, sd] = &self.sin_a;
+        let [ca, cb, cc, cd] = &self.cos_a;
+        let combine = if second {
+            combine_second
+        } else {
+            combine_first
+        };
+        let wrap = combine(
+            &h[..n],
+            &self.split[..n],
+            &self.speed_mps[..n],
+            [&sa[..n], &sb[..n], &sc[..n], &sd[..n]],
+            [&ca[..n], &cb[..n], &cc[..n], &cd[..n]],
+            &self.angle[3][..n],
+            &self.yaw_rate_new[..n],
+            &self.rudder_new[..n],
+            &mut self.x_m[..n],
+            &mut self.y_m[..n],
+            &mut self.heading_rad[..n],
+            &mut self.sin_psi[..n],
+            &mut self.cos_psi[..n],
+            &mut self.yaw_rate_rad_per_s[..n],
+            &mut self.rudder_rad[..n],
+        );
+        if wrap {
+            wrap_all(&mut self.heading_rad[..n]);
         }
     }
+}
 
-    #[inline(always)]
-    fn lane(&self, l: usize) -> VesselState {
-        VesselState {
-            x_m: self.x_m.0[l],
-            y_m: self.y_m.0[l],
-            heading_rad: self.heading_rad.0[l],
-            sin_psi: self.sin_psi.0[l],
-            cos_psi: self.cos_psi.0[l],
-            yaw_rate_rad_per_s: self.yaw_rate_rad_per_s.0[l],
-            rudder_rad: self.rudder_rad.0[l],
-        }
-    }
-
-    #[inline(always)]
-    fn set_lane(&mut self, l: usize, s: &VesselState) {
-        self.x_m.0[l] = s.x_m;
-        self.y_m.0[l] = s.y_m;
-        self.heading_rad.0[l] = s.heading_rad;
-        self.sin_psi.0[l] = s.sin_psi;
-        self.cos_psi.0[l] = s.cos_psi;
-        self.yaw_rate_rad_per_s.0[l] = s.yaw_rate_rad_per_s;
-        self.rudder_rad.0[l] = s.rudder_rad;
+/// `c.clamp(-m, m)` of every command, without `f64::clamp`'s check of its bounds (validated
+/// positive).
+#[multiversion(targets("x86_64+avx2"))]
+fn clamp_commands(command: &mut [f64], max: &[f64]) {
+    let max = &max[..command.len()];
+    for (c, &m) in command.iter_mut().zip(max) {
+        let v = if *c < -m { -m } else { *c };
+        *c = if v > m { m } else { v };
     }
 }
 
-/// [`sin_cos_small`] on both lanes: the series on both, then the library for a lane whose
-/// angle is beyond the series' range (rare: the check is one predictable branch).
+/// Per vessel, as in [`integrate`]: the first phase's length and rudder slope, and whether the
+/// rudder reaches its command inside the sub-step (then a second phase follows). Branch-free:
+/// the split is data-dependent and unpredictable. Returns whether any vessel splits.
+#[allow(clippy::too_many_arguments)]
+#[multiversion(targets("x86_64+avx2"))]
+fn plan_substep(
+    h: f64,
+    command: &[f64],
+    rudder: &[f64],
+    rate: &[f64],
+    h1: &mut [f64],
+    h2: &mut [f64],
+    slope: &mut [f64],
+    split: &mut [u64],
+) -> bool {
+    let n = command.len();
+    let (rudder, rate, h1, h2, slope, split) = (
+        &rudder[..n],
+        &rate[..n],
+        &mut h1[..n],
+        &mut h2[..n],
+        &mut slope[..n],
+        &mut split[..n],
+    );
+    let mut any = 0;
+    for j in 0..n {
+        let diff = command[j] - rudder[j];
+        let t_reach = diff.abs() / rate[j];
+        let moving = diff != 0.0;
+        // As `integrate`: no split when `t_reach >= h` (a NaN splits there too).
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        let splits = moving & !(t_reach >= h);
+        slope[j] = if moving { rate[j].copysign(diff) } else { 0.0 };
+        h1[j] = if splits { t_reach } else { h };
+        h2[j] = if splits { h - t_reach } else { h };
+        split[j] = if splits { u64::MAX } else { 0 };
+        any |= split[j];
+    }
+    any != 0
+}
+
+/// The yaw-rate stages of [`rk4_phase`] for every vessel: the four heading increments (the
+/// stages' ½h·k1p, ½h·k2p, h·k3p and the step's Δψ), the new yaw rate and rudder angle. In the
+/// `second` phase the rudder starts at its command and holds (slope 0).
+#[allow(clippy::too_many_arguments)]
+#[multiversion(targets("x86_64+avx2"))]
+fn yaw_stages(
+    second: bool,
+    h: &[f64],
+    slope: &[f64],
+    d_start: &[f64],
+    r: &[f64],
+    gain: &[f64],
+    inv_t: &[f64],
+    n3: &[f64],
+    max_r: &[f64],
+    angle: [&mut [f64]; 4],
+    r_new: &mut [f64],
+    d_new: &mut [f64],
+) {
+    let n = h.len();
+    let [a1, a2, a3, a4] = angle;
+    let (slope, d_start, r, gain, inv_t, n3, max_r) = (
+        &slope[..n],
+        &d_start[..n],
+        &r[..n],
+        &gain[..n],
+        &inv_t[..n],
+        &n3[..n],
+        &max_r[..n],
+    );
+    let (a1, a2, a3, a4, r_new, d_new) = (
+        &mut a1[..n],
+        &mut a2[..n],
+        &mut a3[..n],
+        &mut a4[..n],
+        &mut r_new[..n],
+        &mut d_new[..n],
+    );
+    for j in 0..n {
+        let h = h[j];
+        let slope = if second { 0.0 } else { slope[j] };
+        let d0 = d_start[j];
+        let d_half = d0 + slope * 0.5 * h;
+        let d_full = d0 + slope * h;
+        let r0 = r[j];
+        let (g, it, n3) = (gain[j], inv_t[j], n3[j]);
+        let acc = |r: f64, rudder: f64| (g * rudder - r - n3 * r * r * r) * it;
+        let k1r = acc(r0, d0);
+        let k1p = r0;
+        let r_a = r0 + 0.5 * h * k1r;
+        let k2r = acc(r_a, d_half);
+        let k2p = r_a;
+        let r_b = r0 + 0.5 * h * k2r;
+        let k3r = acc(r_b, d_half);
+        let k3p = r_b;
+        let r_c = r0 + h * k3r;
+        let k4r = acc(r_c, d_full);
+        let k4p = r_c;
+        let h6 = h * (1.0 / 6.0);
+        a1[j] = 0.5 * h * k1p;
+        a2[j] = 0.5 * h * k2p;
+        a3[j] = h * k3p;
+        a4[j] = h6 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p);
+        let r1 = r0 + h6 * (k1r + 2.0 * k2r + 2.0 * k3r + k4r);
+        // `f64::clamp` without its bounds check (the bound is validated positive).
+        let m = max_r[j];
+        let r1 = if r1 < -m { -m } else { r1 };
+        r_new[j] = if r1 > m { m } else { r1 };
+        d_new[j] = d_full;
+    }
+}
+
+/// The series sine and cosine of every angle; returns whether some angle is beyond the series'
+/// range (then [`sin_cos_fixup`] must follow).
+#[multiversion(targets("x86_64+avx2"))]
+fn sin_cos_stage(a: &[f64], sin: &mut [f64], cos: &mut [f64]) -> bool {
+    let n = a.len();
+    let (sin, cos) = (&mut sin[..n], &mut cos[..n]);
+    let mut big = false;
+    for j in 0..n {
+        (sin[j], cos[j]) = sin_cos_series(a[j]);
+        big |= a[j].abs() > 0.3;
+    }
+    big
+}
+
+/// The rest of [`rk4_phase`] for every vessel: position, heading (sine, cosine, angle), yaw rate
+/// and rudder angle, from the stages' increments and their sines and cosines. In the `SECOND`
+/// phase only vessels that `split` take the result. Returns whether some new heading is outside
+/// (−π, π] (then [`wrap_all`] must follow).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn sin_cos_small2(a: F2) -> (F2, F2) {
+fn combine_stage<const SECOND: bool>(
+    h: &[f64],
+    split: &[u64],
+    speed: &[f64],
+    sin_a: [&[f64]; 4],
+    cos_a: [&[f64]; 4],
+    dpsi: &[f64],
+    r_new: &[f64],
+    d_new: &[f64],
+    x: &mut [f64],
+    y: &mut [f64],
+    psi: &mut [f64],
+    sin: &mut [f64],
+    cos: &mut [f64],
+    r: &mut [f64],
+    d: &mut [f64],
+) -> bool {
+    let n = h.len();
+    let [sa, sb, sc, sd] = sin_a;
+    let [ca, cb, cc, cd] = cos_a;
+    let (split, speed, sa, sb, sc, sd, ca, cb, cc, cd, dpsi, r_new, d_new) = (
+        &split[..n],
+        &speed[..n],
+        &sa[..n],
+        &sb[..n],
+        &sc[..n],
+        &sd[..n],
+        &ca[..n],
+        &cb[..n],
+        &cc[..n],
+        &cd[..n],
+        &dpsi[..n],
+        &r_new[..n],
+        &d_new[..n],
+    );
+    let (x, y, psi, sin, cos, r, d) = (
+        &mut x[..n],
+        &mut y[..n],
+        &mut psi[..n],
+        &mut sin[..n],
+        &mut cos[..n],
+        &mut r[..n],
+        &mut d[..n],
+    );
+    let mut wrap = false;
+    for j in 0..n {
+        let (s0, c0) = (sin[j], cos[j]);
+        let sin_sum = s0
+            + 2.0 * (s0 * ca[j] + c0 * sa[j])
+            + 2.0 * (s0 * cb[j] + c0 * sb[j])
+            + (s0 * cc[j] + c0 * sc[j]);
+        let cos_sum = c0
+            + 2.0 * (c0 * ca[j] - s0 * sa[j])
+            + 2.0 * (c0 * cb[j] - s0 * sb[j])
+            + (c0 * cc[j] - s0 * sc[j]);
+        let h6 = h[j] * (1.0 / 6.0);
+        let x1 = x[j] + speed[j] * h6 * sin_sum;
+        let y1 = y[j] + speed[j] * h6 * cos_sum;
+        let sin1 = s0 * cd[j] + c0 * sd[j];
+        let cos1 = c0 * cd[j] - s0 * sd[j];
+        // One Newton step toward unit length keeps (sin, cos) on the circle.
+        let k = 1.5 - 0.5 * (sin1 * sin1 + cos1 * cos1);
+        let psi1 = psi[j] + dpsi[j];
+        // `wrap_pi` returns its argument when it is in range.
+        wrap |= !(psi1 > -std::f64::consts::PI && psi1 <= std::f64::consts::PI);
+        if SECOND {
+            // Bitwise selection by the mask, not a branch or a select: every element is
+            // stored, which keeps the loop in vector registers.
+            let m = split[j];
+            let take =
+                |new: f64, old: f64| f64::from_bits((new.to_bits() & m) | (old.to_bits() & !m));
+            x[j] = take(x1, x[j]);
+            y[j] = take(y1, y[j]);
+            sin[j] = take(sin1 * k, s0);
+            cos[j] = take(cos1 * k, c0);
+            psi[j] = take(psi1, psi[j]);
+            r[j] = take(r_new[j], r[j]);
+            d[j] = take(d_new[j], d[j]);
+        } else {
+            x[j] = x1;
+            y[j] = y1;
+            sin[j] = sin1 * k;
+            cos[j] = cos1 * k;
+            psi[j] = psi1;
+            r[j] = r_new[j];
+            d[j] = d_new[j];
+        }
+    }
+    wrap
+}
+
+/// [`combine_stage`] of the first phase (every vessel takes it).
+#[allow(clippy::too_many_arguments)]
+#[multiversion(targets("x86_64+avx2"))]
+fn combine_first(
+    h: &[f64],
+    split: &[u64],
+    speed: &[f64],
+    sin_a: [&[f64]; 4],
+    cos_a: [&[f64]; 4],
+    dpsi: &[f64],
+    r_new: &[f64],
+    d_new: &[f64],
+    x: &mut [f64],
+    y: &mut [f64],
+    psi: &mut [f64],
+    sin: &mut [f64],
+    cos: &mut [f64],
+    r: &mut [f64],
+    d: &mut [f64],
+) -> bool {
+    combine_stage::<false>(
+        h, split, speed, sin_a, cos_a, dpsi, r_new, d_new, x, y, psi, sin, cos, r, d,
+    )
+}
+
+/// [`combine_stage`] of the second phase (only vessels that split take it).
+#[allow(clippy::too_many_arguments)]
+#[multiversion(targets("x86_64+avx2"))]
+fn combine_second(
+    h: &[f64],
+    split: &[u64],
+    speed: &[f64],
+    sin_a: [&[f64]; 4],
+    cos_a: [&[f64]; 4],
+    dpsi: &[f64],
+    r_new: &[f64],
+    d_new: &[f64],
+    x: &mut [f64],
+    y: &mut [f64],
+    psi: &mut [f64],
+    sin: &mut [f64],
+    cos: &mut [f64],
+    r: &mut [f64],
+    d: &mut [f64],
+) -> bool {
+    combine_stage::<true>(
+        h, split, speed, sin_a, cos_a, dpsi, r_new, d_new, x, y, psi, sin, cos, r, d,
+    )
+}
+
+/// The series of [`sin_cos_small`] without its range check.
+#[inline(always)]
+fn sin_cos_series(a: f64) -> (f64, f64) {
     const S3: f64 = 1.0 / 6.0;
     const S5: f64 = 1.0 / 20.0;
     const S7: f64 = 1.0 / 42.0;
@@ -432,91 +850,35 @@ fn sin_cos_small2(a: F2) -> (F2, F2) {
     const C4: f64 = 1.0 / 12.0;
     const C6: f64 = 1.0 / 30.0;
     const C8: f64 = 1.0 / 56.0;
-    let one = F2::splat(1.0);
     let a2 = a * a;
-    let mut sin =
-        a * (one - a2 * F2::splat(S3) * (one - a2 * F2::splat(S5) * (one - a2 * F2::splat(S7))));
-    let mut cos = one
-        - a2 * F2::splat(C2)
-            * (one - a2 * F2::splat(C4) * (one - a2 * F2::splat(C6) * (one - a2 * F2::splat(C8))));
-    let big = a.abs();
-    if big.0[0] > 0.3 || big.0[1] > 0.3 {
-        for l in 0..2 {
-            if big.0[l] > 0.3 {
-                (sin.0[l], cos.0[l]) = sin_cos_small(a.0[l]);
-            }
-        }
-    }
+    let sin = a * (1.0 - a2 * S3 * (1.0 - a2 * S5 * (1.0 - a2 * S7)));
+    let cos = 1.0 - a2 * C2 * (1.0 - a2 * C4 * (1.0 - a2 * C6 * (1.0 - a2 * C8)));
     (sin, cos)
 }
 
-/// [`rk4_phase`] on two vessels at once, lane by lane.
-#[inline(always)]
-fn rk4_phase2(d: &Dynamics2, s: &mut State2, speed_mps: F2, h: F2, slope: F2) {
-    let half = F2::splat(0.5);
-    let two = F2::splat(2.0);
-    let d0 = s.rudder_rad;
-    let d_half = d0 + slope * half * h;
-    let d_full = d0 + slope * h;
-    let r0 = s.yaw_rate_rad_per_s;
-
-    let k1r = d.yaw_acceleration(r0, d0);
-    let k1p = r0;
-    let r_a = r0 + half * h * k1r;
-    let k2r = d.yaw_acceleration(r_a, d_half);
-    let k2p = r_a;
-    let r_b = r0 + half * h * k2r;
-    let k3r = d.yaw_acceleration(r_b, d_half);
-    let k3p = r_b;
-    let r_c = r0 + h * k3r;
-    let k4r = d.yaw_acceleration(r_c, d_full);
-    let k4p = r_c;
-
-    let (s0, c0) = (s.sin_psi, s.cos_psi);
-    let (sa, ca) = sin_cos_small2(half * h * k1p);
-    let (sb, cb) = sin_cos_small2(half * h * k2p);
-    let (sc, cc) = sin_cos_small2(h * k3p);
-    let sin_sum = s0 + two * (s0 * ca + c0 * sa) + two * (s0 * cb + c0 * sb) + (s0 * cc + c0 * sc);
-    let cos_sum = c0 + two * (c0 * ca - s0 * sa) + two * (c0 * cb - s0 * sb) + (c0 * cc - s0 * sc);
-    let h6 = h * F2::splat(1.0 / 6.0);
-    s.x_m = s.x_m + speed_mps * h6 * sin_sum;
-    s.y_m = s.y_m + speed_mps * h6 * cos_sum;
-
-    let dpsi = h6 * (k1p + two * k2p + two * k3p + k4p);
-    let (sd, cd) = sin_cos_small2(dpsi);
-    let mut sin1 = s0 * cd + c0 * sd;
-    let mut cos1 = c0 * cd - s0 * sd;
-    let k = F2::splat(1.5) - half * (sin1 * sin1 + cos1 * cos1);
-    sin1 = sin1 * k;
-    cos1 = cos1 * k;
-    s.sin_psi = sin1;
-    s.cos_psi = cos1;
-    let heading = s.heading_rad + dpsi;
-    s.heading_rad = F2([
-        crate::units::wrap_pi(heading.0[0]),
-        crate::units::wrap_pi(heading.0[1]),
-    ]);
-
-    let r1 = r0 + h6 * (k1r + two * k2r + two * k3r + k4r);
-    let max = d.max_yaw_rate_rad_per_s;
-    let mut r = r1.0;
-    for (r, &max) in r.iter_mut().zip(&max.0) {
-        // `f64::clamp` without its bounds check (the bound is validated positive).
-        if *r < -max {
-            *r = -max;
-        }
-        if *r > max {
-            *r = max;
+/// The library's sine and cosine where an angle is beyond the series' range. Out of line and
+/// cold: the compiler must not speculate the (pure) library call for every vessel.
+#[cold]
+#[inline(never)]
+fn sin_cos_fixup(a: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    for ((&a, s), c) in a.iter().zip(sin).zip(cos) {
+        if a.abs() > 0.3 {
+            (*s, *c) = a.sin_cos();
         }
     }
-    s.yaw_rate_rad_per_s = F2(r);
-    s.rudder_rad = d_full;
 }
 
-/// [`integrate`] for two vessels at once with the same `dt_s` and `substeps`: bit-for-bit the
-/// same results as two calls of [`integrate`], in about the time of one. Both lanes run the
-/// first RK4 phase of a sub-step together; the second phase (after the rudder reaches its
-/// command) runs only when a lane needs it, and only that lane takes its result.
+/// `wrap_pi` on every angle (out of line: once per half turn of some vessel).
+#[cold]
+#[inline(never)]
+fn wrap_all(a: &mut [f64]) {
+    for a in a {
+        *a = crate::units::wrap_pi(*a);
+    }
+}
+
+/// Two vessels through [`VesselBatch`] (what the bit-identity test exercises).
+#[cfg(test)]
 pub(crate) fn integrate_pair(
     d: [&Dynamics; 2],
     s: [&mut VesselState; 2],
@@ -525,60 +887,14 @@ pub(crate) fn integrate_pair(
     dt_s: f64,
     substeps: u32,
 ) {
-    let [sa, sb] = s;
-    let d2 = Dynamics2 {
-        gain_per_s: F2([d[0].gain_per_s, d[1].gain_per_s]),
-        inv_time_constant_per_s: F2([d[0].inv_time_constant_per_s, d[1].inv_time_constant_per_s]),
-        n3_s2: F2([d[0].n3_s2, d[1].n3_s2]),
-        max_yaw_rate_rad_per_s: F2([d[0].max_yaw_rate_rad_per_s, d[1].max_yaw_rate_rad_per_s]),
-    };
-    let command = [
-        rudder_command_rad[0].clamp(-d[0].max_rudder_rad, d[0].max_rudder_rad),
-        rudder_command_rad[1].clamp(-d[1].max_rudder_rad, d[1].max_rudder_rad),
-    ];
-    let speed = F2(speed_mps);
-    let h = dt_s / f64::from(substeps);
-    let mut st = State2::gather(sa, sb);
-    for _ in 0..substeps {
-        // Per lane, as in `integrate`: the first phase's length and rudder slope, and whether
-        // the rudder reaches its command inside the sub-step (then a second phase follows).
-        let mut h1 = [h; 2];
-        let mut slope = [0.0; 2];
-        let mut h2 = [h; 2];
-        let mut split = [false; 2];
-        for l in 0..2 {
-            let diff = command[l] - st.rudder_rad.0[l];
-            if diff == 0.0 {
-                continue;
-            }
-            slope[l] = d[l].rudder_rate_rad_per_s.copysign(diff);
-            let t_reach = diff.abs() / d[l].rudder_rate_rad_per_s;
-            if t_reach < h {
-                h1[l] = t_reach;
-                h2[l] = h - t_reach;
-                split[l] = true;
-            }
-        }
-        rk4_phase2(&d2, &mut st, speed, F2(h1), F2(slope));
-        if split[0] || split[1] {
-            let mut second = st;
-            for ((rudder, &command), &split) in
-                second.rudder_rad.0.iter_mut().zip(&command).zip(&split)
-            {
-                if split {
-                    *rudder = command;
-                }
-            }
-            rk4_phase2(&d2, &mut second, speed, F2(h2), F2::splat(0.0));
-            for (l, &split) in split.iter().enumerate() {
-                if split {
-                    st.set_lane(l, &second.lane(l));
-                }
-            }
-        }
+    let mut batch = VesselBatch::with_capacity(2);
+    for l in 0..2 {
+        batch.push(d[l], s[l], rudder_command_rad[l], speed_mps[l]);
     }
-    *sa = st.lane(0);
-    *sb = st.lane(1);
+    batch.integrate(dt_s, substeps);
+    let [a, b] = s;
+    *a = batch.state(0);
+    *b = batch.state(1);
 }
 
 #[cfg(test)]
@@ -788,6 +1104,75 @@ mod tests {
             assert_eq!(bits(&b), bits(&eb), "lane 1, case {case}");
         }
         assert!(splits > 500, "the split path must be exercised ({splits})");
+    }
+
+    /// The batch integrator over any number of vessels (the vector loops' remainders included)
+    /// gives bit-for-bit the results of one scalar call per vessel: mixed types, rudders at,
+    /// ramping to and reaching their commands, several sub-steps, heading increments beyond the
+    /// series' range (library) and headings that wrap.
+    #[test]
+    fn vessel_batch_is_bit_identical_to_integrate_for_any_count() {
+        let types = builtin_vessel_types();
+        let names: Vec<&String> = types.keys().collect();
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let bits = |s: &VesselState| {
+            [
+                s.x_m.to_bits(),
+                s.y_m.to_bits(),
+                s.heading_rad.to_bits(),
+                s.sin_psi.to_bits(),
+                s.cos_psi.to_bits(),
+                s.yaw_rate_rad_per_s.to_bits(),
+                s.rudder_rad.to_bits(),
+            ]
+        };
+        let actions = [-35.0, -15.0, 0.0, 15.0, 35.0];
+        for case in 0..600 {
+            let n = [1, 2, 3, 4, 5, 7, 8, 13, 31][case % 9];
+            let dt = [1.0, 5.0, 10.0, 40.0][case % 4];
+            let substeps = [1, 1, 2, 3][(case / 4) % 4];
+            let mut batch = VesselBatch::with_capacity(n);
+            let mut expected = Vec::new();
+            for v in 0..n {
+                let t = &types[names[(case + v) % names.len()]];
+                let d = Dynamics::from_type(t);
+                // Near ±π now and then, so that some headings wrap.
+                let heading = if v % 3 == 0 {
+                    std::f64::consts::PI - 0.01 * next()
+                } else {
+                    (next() - 0.5) * std::f64::consts::TAU
+                };
+                let mut s = VesselState::new((next() - 0.5) * 1e4, (next() - 0.5) * 1e4, heading);
+                s.yaw_rate_rad_per_s = (next() - 0.5) * 2.0 * d.max_yaw_rate_rad_per_s;
+                s.rudder_rad = match (case + v) % 3 {
+                    0 => 0.0,
+                    _ => (next() - 0.5) * 2.0 * d.max_rudder_rad,
+                };
+                let command = if (case + v) % 5 == 0 {
+                    s.rudder_rad
+                } else {
+                    deg_to_rad(actions[(next() * 5.0) as usize % 5])
+                };
+                let mut e = s;
+                integrate(&d, &mut e, command, t.service_speed_mps, dt, substeps);
+                expected.push(e);
+                batch.push(&d, &s, command, t.service_speed_mps);
+            }
+            batch.integrate(dt, substeps);
+            for (v, e) in expected.iter().enumerate() {
+                assert_eq!(
+                    bits(&batch.state(v)),
+                    bits(e),
+                    "case {case}, vessel {v} of {n}"
+                );
+            }
+        }
     }
 
     #[test]
