@@ -317,19 +317,7 @@ mod tests {
     fn every_name_is_registered_and_nothing_else() {
         let m = LearnerMetrics::new(8).unwrap();
         m.policy_lag.observe(0.0);
-        let mut got: Vec<String> = m
-            .registry
-            .gather()
-            .iter()
-            .map(|f| f.name().to_string())
-            .collect();
-        got.sort();
-        let mut want: Vec<String> = LearnerMetrics::NAMES
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        want.sort();
-        assert_eq!(got, want);
+        crate::assert_registers_exactly(&m.registry, LearnerMetrics::NAMES);
     }
 
     #[test]

@@ -196,6 +196,21 @@ pub async fn serve_flag(
     }
 }
 
+/// Asserts that `registry` holds exactly the metric families `names` (each role's `NAMES`, which
+/// the deploy/ configs are checked against).
+#[cfg(test)]
+pub(crate) fn assert_registers_exactly(registry: &Registry, names: &[&str]) {
+    let mut got: Vec<String> = registry
+        .gather()
+        .iter()
+        .map(|f| f.name().to_string())
+        .collect();
+    got.sort();
+    let mut want: Vec<String> = names.iter().map(|s| s.to_string()).collect();
+    want.sort();
+    assert_eq!(got, want);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -165,18 +165,6 @@ mod tests {
         ] {
             assert!(text.contains(line), "missing `{line}` in\n{text}");
         }
-        let mut names: Vec<String> = m
-            .registry
-            .gather()
-            .iter()
-            .map(|f| f.name().to_string())
-            .collect();
-        names.sort();
-        let mut want: Vec<String> = SchedulerMetrics::NAMES
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        want.sort();
-        assert_eq!(names, want);
+        crate::assert_registers_exactly(&m.registry, SchedulerMetrics::NAMES);
     }
 }

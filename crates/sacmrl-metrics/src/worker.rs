@@ -95,15 +95,6 @@ mod tests {
         let text = crate::encode(&m.registry).unwrap();
         assert!(text.contains("sacmrl_worker_meta_rollouts_pushed_total{transport=\"shm\"} 1"));
         assert!(text.contains("sacmrl_worker_push_failures_total 1"));
-        let mut names: Vec<String> = m
-            .registry
-            .gather()
-            .iter()
-            .map(|f| f.name().to_string())
-            .collect();
-        names.sort();
-        let mut want: Vec<String> = WorkerMetrics::NAMES.iter().map(|s| s.to_string()).collect();
-        want.sort();
-        assert_eq!(names, want);
+        crate::assert_registers_exactly(&m.registry, WorkerMetrics::NAMES);
     }
 }

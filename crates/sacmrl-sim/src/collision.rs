@@ -99,13 +99,8 @@ mod tests {
             let (mx, my) = (p0x + tau * dx, p0y + tau * dy);
             mx * mx + my * my
         };
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut unit = crate::fixtures::uniform_draws(0x9e37_79b9_7f4a_7c15);
+        let mut next = move || unit() - 0.5;
         for i in 0..100_000 {
             let scale = [1.0, 100.0, 5000.0][i % 3];
             let (p0x, p0y) = (next() * scale, next() * scale);

@@ -851,16 +851,7 @@ impl BatchEnv {
                 rw_rudder[i] = rudder_ratio.abs();
                 rw_near[i] = slot.near_miss;
                 rw_term[i] = event_term[ev as usize];
-                rw_collision[i] = if matches!(
-                    ev,
-                    StepEvent::VesselCollision
-                        | StepEvent::ObstacleCollision
-                        | StepEvent::OutOfArea
-                ) {
-                    u64::MAX
-                } else {
-                    0
-                };
+                rw_collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
         }
     }
@@ -1723,13 +1714,8 @@ mod tests {
             StepEvent::ObstacleCollision,
             StepEvent::OutOfArea,
         ];
-        let mut seed = 0x1234_5678_9abc_def1u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut unit = crate::fixtures::uniform_draws(0x1234_5678_9abc_def1);
+        let mut next = move || unit() - 0.5;
         for (preset, heading_weight) in [
             (RewardPreset::Shaped, 0.02),
             (RewardPreset::Shaped, 0.0),
@@ -1759,16 +1745,7 @@ mod tests {
                 batch.rudder_fraction[i] = next().abs() * 2.0;
                 batch.near_miss[i] = next().abs();
                 batch.term[i] = batch.event_term[ev as usize];
-                batch.collision[i] = if matches!(
-                    ev,
-                    StepEvent::VesselCollision
-                        | StepEvent::ObstacleCollision
-                        | StepEvent::OutOfArea
-                ) {
-                    u64::MAX
-                } else {
-                    0
-                };
+                batch.collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
             batch.compute(&cfg, &slots);
             for (i, slot) in slots.iter().enumerate() {

@@ -60,6 +60,15 @@ pub fn ring_crossing(n: usize, radius_m: f64) -> Scenario {
     }
 }
 
+/// Uniform draws in [0, 1) from a seeded ChaCha8 stream: the random inputs of the tests that
+/// compare the batched step code with the scalar formulas.
+#[cfg(test)]
+pub(crate) fn uniform_draws(seed: u64) -> impl FnMut() -> f64 {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    move || rng.random::<f64>()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

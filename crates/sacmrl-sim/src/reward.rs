@@ -31,6 +31,17 @@ pub enum StepEvent {
     OutOfArea,
 }
 
+impl StepEvent {
+    /// A collision in the sense of `Outcome::is_collision`: with a vessel or an obstacle, or
+    /// leaving the area.
+    pub fn is_collision(self) -> bool {
+        matches!(
+            self,
+            Self::VesselCollision | Self::ObstacleCollision | Self::OutOfArea
+        )
+    }
+}
+
 /// The quantities one step's reward depends on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RewardInputs {

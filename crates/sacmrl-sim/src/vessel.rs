@@ -902,6 +902,19 @@ mod tests {
     use super::*;
     use crate::units::rad_to_deg;
 
+    /// Every field of a state as bits, for bit-for-bit comparisons.
+    fn bits(s: &VesselState) -> [u64; 7] {
+        [
+            s.x_m.to_bits(),
+            s.y_m.to_bits(),
+            s.heading_rad.to_bits(),
+            s.sin_psi.to_bits(),
+            s.cos_psi.to_bits(),
+            s.yaw_rate_rad_per_s.to_bits(),
+            s.rudder_rad.to_bits(),
+        ]
+    }
+
     fn linear_type() -> VesselType {
         VesselType {
             length_m: 100.0,
@@ -1035,24 +1048,7 @@ mod tests {
     fn integrate_pair_is_bit_identical_to_integrate() {
         let types = builtin_vessel_types();
         let names: Vec<&String> = types.keys().collect();
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let bits = |s: &VesselState| {
-            [
-                s.x_m.to_bits(),
-                s.y_m.to_bits(),
-                s.heading_rad.to_bits(),
-                s.sin_psi.to_bits(),
-                s.cos_psi.to_bits(),
-                s.yaw_rate_rad_per_s.to_bits(),
-                s.rudder_rad.to_bits(),
-            ]
-        };
+        let mut next = crate::fixtures::uniform_draws(0x9e37_79b9_7f4a_7c15);
         let mut splits = 0;
         for case in 0..4000 {
             let ta = &types[names[case % names.len()]];
@@ -1114,24 +1110,7 @@ mod tests {
     fn vessel_batch_is_bit_identical_to_integrate_for_any_count() {
         let types = builtin_vessel_types();
         let names: Vec<&String> = types.keys().collect();
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let bits = |s: &VesselState| {
-            [
-                s.x_m.to_bits(),
-                s.y_m.to_bits(),
-                s.heading_rad.to_bits(),
-                s.sin_psi.to_bits(),
-                s.cos_psi.to_bits(),
-                s.yaw_rate_rad_per_s.to_bits(),
-                s.rudder_rad.to_bits(),
-            ]
-        };
+        let mut next = crate::fixtures::uniform_draws(0x2545_f491_4f6c_dd1d);
         let actions = [-35.0, -15.0, 0.0, 15.0, 35.0];
         for case in 0..600 {
             let n = [1, 2, 3, 4, 5, 7, 8, 13, 31][case % 9];

@@ -25,8 +25,10 @@ pub use trainer::{Progress, ProgressSink, TrainOutcome, train};
 /// Errors of training and evaluation.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
-    #[error("config `{path}`: {message}")]
-    Config { path: String, message: String },
+    /// Loading or validating the training config (`sacmrl_config::ConfigError`, whose
+    /// messages these are).
+    #[error(transparent)]
+    Config(#[from] config::ConfigError),
     #[error("invalid config: {0}")]
     Invalid(String),
     #[error("`{path}`: {message}")]
@@ -47,20 +49,4 @@ pub enum TrainError {
     Checkpoint { path: String, message: String },
     #[error("a rollout worker thread stopped: {0}")]
     Worker(String),
-}
-
-/// Config errors keep their variants (`Config { path, message }`, `Invalid`, `Io`, ...) and
-/// messages; a learner setting out of range becomes `Learner`, as `Learner::new` reports it.
-impl From<config::ConfigError> for TrainError {
-    fn from(e: config::ConfigError) -> Self {
-        use config::ConfigError as E;
-        match e {
-            E::Config { path, message } => Self::Config { path, message },
-            E::Invalid(message) => Self::Invalid(message),
-            E::Io { path, message } => Self::Io { path, message },
-            E::Sim(e) => Self::Sim(e),
-            E::Scheduler(e) => Self::Scheduler(e),
-            E::Learner(e) => Self::Learner(e.into()),
-        }
-    }
 }

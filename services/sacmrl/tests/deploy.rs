@@ -89,10 +89,6 @@ fn host_port(url: &str) -> (String, u16) {
     (host.to_string(), port.parse().unwrap())
 }
 
-fn default_port(addr: &str) -> u16 {
-    port_of(addr)
-}
-
 /// A training config as a container sees it: `/etc/sacmrl/` is the image's copy of configs/
 /// (deploy/docker/sacmrl.Dockerfile: `COPY configs /etc/sacmrl`).
 fn load_config_text(text: &str, what: &str) -> TrainConfig {
@@ -149,20 +145,20 @@ fn dockerfile_defaults_parse_and_use_the_default_ports() {
     let sched: SchedulerCmd = parse("sacmrl-scheduler", stages["scheduler"].as_ref().unwrap());
     assert_eq!(
         port_of(&sched.args.listen),
-        default_port(sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)
+        port_of(sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)
     );
     assert_eq!(
         port_of(sched.args.metrics_listen.as_deref().unwrap()),
-        default_port(sacmrl_metrics::DEFAULT_SCHEDULER_METRICS_ADDR)
+        port_of(sacmrl_metrics::DEFAULT_SCHEDULER_METRICS_ADDR)
     );
     let learner: LearnerCmd = parse("sacmrl-learner", stages["learner"].as_ref().unwrap());
     assert_eq!(
         port_of(&learner.args.listen),
-        default_port(sacmrl_proto::net::DEFAULT_LEARNER_ADDR)
+        port_of(sacmrl_proto::net::DEFAULT_LEARNER_ADDR)
     );
     assert_eq!(
         port_of(learner.args.metrics_listen.as_deref().unwrap()),
-        default_port(sacmrl_metrics::DEFAULT_LEARNER_METRICS_ADDR)
+        port_of(sacmrl_metrics::DEFAULT_LEARNER_METRICS_ADDR)
     );
     let worker: WorkerCmd = parse(
         "sacmrl-rollout-worker",
@@ -631,15 +627,12 @@ fn kubernetes_manifests_match_the_services() {
     let s: SchedulerCmd = parse("sacmrl-scheduler", &strings(&c["args"]));
     let grpc = port_of(&s.args.listen);
     assert_eq!(grpc, container_port(c, "grpc"));
-    assert_eq!(
-        grpc,
-        default_port(sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)
-    );
+    assert_eq!(grpc, port_of(sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR));
     let metrics = port_of(s.args.metrics_listen.as_deref().unwrap());
     assert_eq!(metrics, container_port(c, "metrics"));
     assert_eq!(
         metrics,
-        default_port(sacmrl_metrics::DEFAULT_SCHEDULER_METRICS_ADDR)
+        port_of(sacmrl_metrics::DEFAULT_SCHEDULER_METRICS_ADDR)
     );
     annotated_metrics(w, metrics);
     let sched_cfg = config_of(w, &s.args.config);
@@ -657,12 +650,12 @@ fn kubernetes_manifests_match_the_services() {
     let l: LearnerCmd = parse("sacmrl-learner", &strings(&c["args"]));
     let lgrpc = port_of(&l.args.listen);
     assert_eq!(lgrpc, container_port(c, "grpc"));
-    assert_eq!(lgrpc, default_port(sacmrl_proto::net::DEFAULT_LEARNER_ADDR));
+    assert_eq!(lgrpc, port_of(sacmrl_proto::net::DEFAULT_LEARNER_ADDR));
     let lmetrics = port_of(l.args.metrics_listen.as_deref().unwrap());
     assert_eq!(lmetrics, container_port(c, "metrics"));
     assert_eq!(
         lmetrics,
-        default_port(sacmrl_metrics::DEFAULT_LEARNER_METRICS_ADDR)
+        port_of(sacmrl_metrics::DEFAULT_LEARNER_METRICS_ADDR)
     );
     annotated_metrics(w, lmetrics);
     let learner_cfg = config_of(w, &l.args.config);
