@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 
 use crate::error::{Result, SimError};
 use crate::vessel::{VesselType, builtin_vessel_types};
+use crate::vo::VoConfig;
 
 /// What happens to a vessel once it is done (goal, collision, left the area).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -315,6 +316,9 @@ pub struct EnvConfig {
     pub observation: ObservationConfig,
     #[serde(default)]
     pub reward: RewardConfig,
+    /// The `vo` controller's parameters (see `vo` and `docs/controllers.md`).
+    #[serde(default)]
+    pub vo: VoConfig,
     /// Vessel types by name; the built-in ones (`coastal`, `mariner`, `container`, `frigate`)
     /// are always present and can be overridden.
     #[serde(default)]
@@ -344,6 +348,7 @@ impl Default for EnvConfig {
             collision: CollisionConfig::default(),
             observation: ObservationConfig::default(),
             reward: RewardConfig::default(),
+            vo: VoConfig::default(),
             vessel_types: BTreeMap::new(),
         }
         .resolved()
@@ -450,6 +455,9 @@ impl EnvConfig {
             ("reward.shaped.out_of_area_penalty", s.out_of_area_penalty),
         ] {
             non_negative(field, v)?;
+        }
+        if let Some((field, value, message)) = self.vo.check() {
+            return Err(bad(field, value, message));
         }
         for (name, t) in &self.vessel_types {
             t.validate(name)?;

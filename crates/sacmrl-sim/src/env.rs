@@ -30,6 +30,9 @@
 //!   lower a minimum or count as a near miss, the closest-approach division where the clamp to
 //!   [0, 1] decides; the goal distance and δ/δ_max of the reward are reused by the observation.
 //! - Observations are computed only for slots with an acting policy vessel; others are zero.
+//! - `vo` vessels choose their course first, from the state before the step, in one pass out of
+//!   line over the episodes that have one (`BatchEnv::vo_all`); without `vo` vessels the step
+//!   does what it did before, bit for bit.
 
 use std::sync::Arc;
 
@@ -47,6 +50,7 @@ use crate::risk::cpa_relative;
 use crate::scenario::{Controller, Scenario, WaterArea};
 use crate::units::{bearing_rad, deg_to_rad, fast_atan2, rad_to_deg, wrap_pi};
 use crate::vessel::{Dynamics, VesselBatch, VesselState};
+use crate::vo::{self, OwnShip, Target, VoMemory, VoScratch};
 
 /// The paper's action set (§3.2.2): rudder commands in degrees, negative = port.
 pub const RUDDER_ACTIONS_DEG: [f64; 5] = [-35.0, -15.0, 0.0, 15.0, 35.0];
@@ -326,6 +330,20 @@ pub struct BatchEnv {
     step_count: Vec<u32>,
     max_steps: Vec<u32>,
     episode_over: Vec<bool>,
+    /// Per episode: some vessel is steered by `vo` (only those episodes run it), and how many
+    /// episodes have one (none: the step never looks at the `vo` state).
+    has_vo: Vec<bool>,
+    vo_episodes: usize,
+    /// Per slot: what the `vo` controller remembers between steps, and where the vessel
+    /// started (its route to the goal begins there; `vo` follows it). Kept out of `Slot`, whose
+    /// layout the other controllers' hot loops are tuned for.
+    vo_memory: Vec<VoMemory>,
+    route_start: Vec<(f64, f64)>,
+    /// Scratch of the `vo` controller: buffers, the targets of one vessel, and per slot the
+    /// course chosen for this step.
+    vo_scratch: VoScratch,
+    vo_targets: Vec<Target>,
+    vo_course: Vec<f64>,
 }
 
 /// Euclidean norm without `hypot`'s overflow guards (several times faster; coordinates here are
@@ -335,9 +353,9 @@ fn norm(x: f64, y: f64) -> f64 {
     (x * x + y * y).sqrt()
 }
 
-/// Hard-over PD heading controller for `goal-seeking`: δ = kp·e − kd·r, with kd chosen for a
-/// damping ratio of 0.9 on the Nomoto model (ω² = K·kp/T, 2ζω = (1 + K·kd)/T).
-fn pd_gains(d: &Dynamics) -> (f64, f64) {
+/// Hard-over PD heading controller for `goal-seeking` and `vo`: δ = kp·e − kd·r, with kd chosen
+/// for a damping ratio of 0.9 on the Nomoto model (ω² = K·kp/T, 2ζω = (1 + K·kd)/T).
+pub(crate) fn pd_gains(d: &Dynamics) -> (f64, f64) {
     let kp = 2.0;
     let t = 1.0 / d.inv_time_constant_per_s;
     let omega = (d.gain_per_s * kp / t).sqrt();
@@ -388,6 +406,13 @@ impl BatchEnv {
             step_count: vec![0; n_envs],
             max_steps: vec![0; n_envs],
             episode_over: vec![false; n_envs],
+            has_vo: vec![false; n_envs],
+            vo_episodes: 0,
+            vo_memory: vec![VoMemory::default(); n],
+            route_start: vec![(0.0, 0.0); n],
+            vo_scratch: VoScratch::default(),
+            vo_targets: Vec::new(),
+            vo_course: vec![0.0; n],
         };
         for e in 0..n_envs {
             env.reset_env(e, initial.clone())?;
@@ -457,6 +482,7 @@ impl BatchEnv {
             slot.goal_x_m = spec.goal_x_m;
             slot.goal_y_m = spec.goal_y_m;
             slot.goal_radius_m = spec.goal_radius_m;
+            self.route_start[base + v] = (spec.x_m, spec.y_m);
             slot.goal_distance_m = norm(spec.goal_x_m - spec.x_m, spec.goal_y_m - spec.y_m);
             slot.dynamics = Dynamics::from_type(t);
             slot.rudder_ratio = slot.state.rudder_rad / slot.dynamics.max_rudder_rad;
@@ -494,6 +520,15 @@ impl BatchEnv {
             None => self.config.max_steps,
         };
         self.episode_over[e] = false;
+        let has_vo = scenario
+            .vessels
+            .iter()
+            .any(|v| v.controller == Controller::Vo);
+        self.vo_episodes = self.vo_episodes + usize::from(has_vo) - usize::from(self.has_vo[e]);
+        self.has_vo[e] = has_vo;
+        for memory in &mut self.vo_memory[base..base + self.max_vessels] {
+            memory.clear();
+        }
         // Initial separations count toward the minimum.
         let slots = &mut self.slots[base..base + nv];
         for a in 0..nv {
@@ -642,6 +677,9 @@ impl BatchEnv {
         let dt = self.config.time_step_s;
         let substeps = self.config.integration_substeps;
         let done = DoneRules::new(self.config.done_vessels);
+        if self.vo_episodes > 0 {
+            self.vo_all();
+        }
         self.moving.clear();
         for e in 0..self.n_envs {
             if self.episode_over[e] {
@@ -672,6 +710,12 @@ impl BatchEnv {
                             let (kp, kd) = slot.pd_gains;
                             kp * err - kd * s.yaw_rate_rad_per_s
                         }
+                        Controller::Vo => {
+                            let s = &slot.state;
+                            let err = wrap_pi(self.vo_course[base + v] - s.heading_rad);
+                            let (kp, kd) = slot.pd_gains;
+                            kp * err - kd * s.yaw_rate_rad_per_s
+                        }
                     }
                 };
                 slot.path_length_m += slot.speed_mps * dt;
@@ -683,6 +727,32 @@ impl BatchEnv {
         gather_moving(&mut self.batch, &self.slots, &self.moving);
         self.batch.integrate(dt, substeps);
         scatter_moving(&self.batch, &mut self.slots, &self.moving);
+    }
+
+    /// The courses of the `vo` vessels of every running episode that has one, from the state
+    /// before the step, into `vo_course`. Out of line, so that the step's own loops stay as
+    /// they are for the other controllers.
+    #[inline(never)]
+    fn vo_all(&mut self) {
+        let mv = self.max_vessels;
+        for e in 0..self.n_envs {
+            if self.episode_over[e] || !self.has_vo[e] {
+                continue;
+            }
+            let base = e * mv;
+            let nv = self.n_vessels[e];
+            vo_courses(
+                &self.config,
+                &self.slots[base..base + nv],
+                &self.route_start[base..base + nv],
+                &self.obstacles[e],
+                &self.area[e],
+                &mut self.vo_memory[base..base + nv],
+                &mut self.vo_scratch,
+                &mut self.vo_targets,
+                &mut self.vo_course[base..base + nv],
+            );
+        }
     }
 
     /// Steps 2 and 3 of every running episode (after `integrate_all`): vessel–vessel
@@ -1391,6 +1461,90 @@ fn gather_moving(batch: &mut VesselBatch, slots: &[Slot], moving: &[u32]) {
         max_r[j] = dy.max_yaw_rate_rad_per_s;
         speed[j] = slot.speed_mps;
         command[j] = slot.command_rad;
+    }
+}
+
+/// The courses the `vo` controller chooses for the active `vo` vessels of one episode, from
+/// the state before the step (entries of other vessels are left as they are).
+#[allow(clippy::too_many_arguments)]
+fn vo_courses(
+    config: &EnvConfig,
+    slots: &[Slot],
+    route_start: &[(f64, f64)],
+    obstacles: &[[f64; 3]],
+    area: &WaterArea,
+    memory: &mut [VoMemory],
+    scratch: &mut VoScratch,
+    targets: &mut Vec<Target>,
+    courses: &mut [f64],
+) {
+    let done = DoneRules::new(config.done_vessels);
+    let sensor_range_m = config.observation.sensor_range_m;
+    let range2 = sensor_range_m * sensor_range_m;
+    let collision = &config.collision;
+    // The largest semi-axis of a vessel's scaled domain: a circle of that radius contains it.
+    let domain_radius = |s: &Slot| {
+        collision.domain_scale * (3.5 * s.length_m).max(3.0 * s.length_m + 0.5 * s.beam_m)
+    };
+    for (v, me) in slots.iter().enumerate() {
+        if me.controller != Controller::Vo || !me.active() {
+            continue;
+        }
+        let st = &me.state;
+        targets.clear();
+        for (u, other) in slots.iter().enumerate() {
+            if u == v || !other.present || !(other.active() || done.interact) {
+                continue;
+            }
+            let t = &other.state;
+            let (dx, dy) = (t.x_m - st.x_m, t.y_m - st.y_m);
+            if dx * dx + dy * dy > range2 {
+                continue;
+            }
+            let (vx, vy) = if other.active() || done.move_on {
+                (other.speed_mps * t.sin_psi, other.speed_mps * t.cos_psi)
+            } else {
+                (0.0, 0.0)
+            };
+            targets.push(Target {
+                id: u,
+                x_m: t.x_m,
+                y_m: t.y_m,
+                vx_mps: vx,
+                vy_mps: vy,
+                heading_rad: t.heading_rad,
+                collision_distance_m: match collision.vessel_model {
+                    VesselCollisionModel::Circle => collision.safety_distance_m,
+                    VesselCollisionModel::Domain => domain_radius(me).max(domain_radius(other)),
+                },
+            });
+        }
+        let own = OwnShip {
+            x_m: st.x_m,
+            y_m: st.y_m,
+            heading_rad: st.heading_rad,
+            yaw_rate_rad_per_s: st.yaw_rate_rad_per_s,
+            rudder_rad: st.rudder_rad,
+            speed_mps: me.speed_mps,
+            dynamics: me.dynamics,
+            pd_gains: me.pd_gains,
+            goal_x_m: me.goal_x_m,
+            goal_y_m: me.goal_y_m,
+            goal_radius_m: me.goal_radius_m,
+            route_start_x_m: route_start[v].0,
+            route_start_y_m: route_start[v].1,
+            obstacle_clearance_m: me.obstacle_clearance_m,
+        };
+        courses[v] = vo::choose_course(
+            &config.vo,
+            &own,
+            targets,
+            obstacles,
+            area,
+            sensor_range_m,
+            &mut memory[v],
+            scratch,
+        );
     }
 }
 

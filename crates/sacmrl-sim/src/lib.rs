@@ -13,6 +13,9 @@
 //!   CPA, area edges) in the vessel's own frame, fixed size with masks.
 //! - Rewards (`reward`): the `paper` preset is Eq. 8 exactly as printed; `shaped` is the
 //!   learnable variant; the table in `reward` puts them side by side.
+//! - Scripted controllers besides the policy: `keep-course`, `goal-seeking` (PD to the goal) and
+//!   `vo` (COLREGs-constrained velocity obstacles, `vo`), whose encounter classes come from
+//!   `risk` (Rules 13–15).
 //! - Scenario generators (`generators`) map a bounded parameter vector z ∈ [0,1]^d and a seed to
 //!   a valid scenario; the CEM task sampler moves the distribution of z.
 //!
@@ -32,6 +35,7 @@ pub mod risk;
 pub mod scenario;
 pub mod units;
 pub mod vessel;
+pub mod vo;
 
 pub use config::EnvConfig;
 pub use env::{

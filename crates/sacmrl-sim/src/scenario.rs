@@ -22,7 +22,7 @@
 //! [[vessels]]
 //! name = "R"
 //! type = "coastal"             # a vessel type of the env config; default "coastal"
-//! controller = "policy"        # policy | keep-course | goal-seeking
+//! controller = "policy"        # policy | keep-course | goal-seeking | vo
 //! x_m = 500.0
 //! y_m = 500.0
 //! heading_deg = 45.0           # compass: 0 = north, 90 = east
@@ -49,16 +49,21 @@ pub enum Controller {
     KeepCourse,
     /// Steers straight for its goal with a PD heading controller; ignores traffic.
     GoalSeeking,
+    /// COLREGs-constrained velocity obstacles (`vo`): steers for its goal and avoids the
+    /// vessels within sensor range and the obstacles by the rules; the same PD heading
+    /// controller tracks its chosen course.
+    Vo,
 }
 
 impl Controller {
-    pub const NAMES: [&'static str; 3] = ["policy", "keep-course", "goal-seeking"];
+    pub const NAMES: [&'static str; 4] = ["policy", "keep-course", "goal-seeking", "vo"];
 
     pub fn parse(name: &str) -> Result<Self> {
         match name {
             "policy" => Ok(Self::Policy),
             "keep-course" => Ok(Self::KeepCourse),
             "goal-seeking" => Ok(Self::GoalSeeking),
+            "vo" => Ok(Self::Vo),
             other => Err(SimError::UnknownName {
                 what: "controller",
                 name: other.to_string(),
@@ -72,6 +77,7 @@ impl Controller {
             Self::Policy => "policy",
             Self::KeepCourse => "keep-course",
             Self::GoalSeeking => "goal-seeking",
+            Self::Vo => "vo",
         }
     }
 }

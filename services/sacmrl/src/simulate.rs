@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use sacmrl_sim::env::VesselStatus;
 use sacmrl_sim::episode::{EpisodeRecord, amidships, run_episode};
-use sacmrl_sim::risk::{ColregsSectors, EncounterClass, Kinematics, classify_encounter, cpa};
+use sacmrl_sim::risk::{ColregsThresholds, EncounterClass, Kinematics, classify_encounter, cpa};
 use sacmrl_sim::{Controller, Scenario};
 use serde::Serialize;
 
@@ -23,7 +23,8 @@ pub struct SimulateArgs {
     /// Seed recorded with the run (scripted controllers are deterministic; policies sample).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Controller that replaces the scenario's `policy` vessels: goal-seeking or keep-course.
+    /// Controller that replaces the scenario's `policy` vessels: goal-seeking, vo (COLREGs
+    /// velocity obstacles, docs/controllers.md) or keep-course.
     #[arg(long, default_value = "goal-seeking")]
     pub controller: String,
     /// Env config (time step, collision model, reward...); default: built-in defaults.
@@ -62,7 +63,7 @@ struct SimulateSummary<'a> {
 
 pub fn encounters(record: &EpisodeRecord) -> Vec<EncounterReport> {
     let s = &record.scenario;
-    let sectors = ColregsSectors::default();
+    let thresholds = ColregsThresholds::default();
     let first = &record.frames[0];
     let mut reports = Vec::new();
     for a in 0..s.vessels.len() {
@@ -84,8 +85,8 @@ pub fn encounters(record: &EpisodeRecord) -> Vec<EncounterReport> {
             reports.push(EncounterReport {
                 a: s.vessels[a].name.clone(),
                 b: s.vessels[b].name.clone(),
-                class_a: classify_encounter(&k(a), &k(b), &sectors),
-                class_b: classify_encounter(&k(b), &k(a), &sectors),
+                class_a: classify_encounter(&k(a), &k(b), &thresholds),
+                class_b: classify_encounter(&k(b), &k(a), &thresholds),
                 initial_tcpa_s: c.tcpa_s,
                 initial_dcpa_m: c.dcpa_m,
                 min_separation_m: min_sep,

@@ -53,7 +53,8 @@ pub struct EvalArgs {
     /// A run directory, checkpoint directory or policy file (.sacmrlw).
     #[arg(long, conflicts_with = "controller")]
     pub checkpoint: Option<PathBuf>,
-    /// A scripted controller instead of a policy: goal-seeking or keep-course.
+    /// A scripted controller instead of a policy: goal-seeking, vo (COLREGs velocity
+    /// obstacles, docs/controllers.md) or keep-course.
     #[arg(long, conflicts_with = "untrained")]
     pub controller: Option<String>,
     /// The untrained (initial) policy of this training config, as a baseline.

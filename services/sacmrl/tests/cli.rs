@@ -148,6 +148,55 @@ fn eval_of_a_scripted_controller_prints_the_documented_json() {
     assert_eq!(v["maps"], 10);
 }
 
+/// The `vo` controller from the command line: `eval` on random narrows maps and `simulate` on
+/// Water Area B, where the three `vo` vessels avoid each other (the goal-seeking ones collide,
+/// see above).
+#[test]
+fn eval_and_simulate_run_the_vo_controller() {
+    let o = sacmrl(&[
+        "eval",
+        "--controller",
+        "vo",
+        "--generator",
+        "high-risk",
+        "--maps",
+        "5",
+        "--seed",
+        "3",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["controller"], "vo", "{v}");
+    assert_eq!(v["maps"], 5);
+    assert!(v["success_rate"].as_f64().is_some(), "{v}");
+
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("wab-vo");
+    let o = sacmrl(&[
+        "simulate",
+        "--scenario",
+        "configs/scenarios/water-area-b.toml",
+        "--controller",
+        "vo",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["controller"], "vo", "{summary}");
+    let vessels = summary["vessels"].as_array().unwrap();
+    assert_eq!(vessels.len(), 3);
+    assert!(
+        vessels
+            .iter()
+            .all(|v| v["outcome"] == "goal" && v["controller"] == "vo"),
+        "{summary}"
+    );
+    assert!(dir.join("path.png").exists());
+}
+
 #[test]
 fn bench_sim_prints_one_json_object() {
     let o = sacmrl(&[

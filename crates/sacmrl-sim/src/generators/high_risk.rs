@@ -19,7 +19,8 @@
 //!
 //! The number of `policy` vessels is a setting of the generator ([`HighRisk::with_policy_vessels`],
 //! default all three: the paper's multi-agent test); the others steer for their goals
-//! (`goal-seeking`). Which vessels are the policy ones is seeded.
+//! (`goal-seeking`, or another scripted controller such as `vo` with
+//! [`HighRisk::with_scripted_controller`]). Which vessels are the policy ones is seeded.
 //!
 //! Repairs, all deterministic: the angle and offset reductions above; an arrival spread that
 //! would not let every vessel finish within 80% of the episode limit is reduced; two vessels
@@ -121,6 +122,7 @@ const END_MARGIN_M: f64 = 1000.0;
 #[derive(Debug, Clone)]
 pub struct HighRisk {
     policy_vessels: usize,
+    scripted: Controller,
 }
 
 impl Default for HighRisk {
@@ -132,7 +134,10 @@ impl Default for HighRisk {
 impl HighRisk {
     /// All three vessels are `policy` vessels.
     pub fn new() -> Self {
-        Self { policy_vessels: 3 }
+        Self {
+            policy_vessels: 3,
+            scripted: Controller::GoalSeeking,
+        }
     }
 
     /// `policy_vessels` (0..=3) of the three vessels are `policy` vessels, the others
@@ -145,11 +150,35 @@ impl HighRisk {
                 message: "the high-risk encounter has 3 vessels".into(),
             });
         }
-        Ok(Self { policy_vessels })
+        Ok(Self {
+            policy_vessels,
+            ..Self::new()
+        })
+    }
+
+    /// The controller of the vessels that are not policy vessels: `goal-seeking` (the
+    /// default), `vo` (traffic that keeps to the rules) or `keep-course`. The scenarios are
+    /// otherwise the same for the same z and seed.
+    pub fn with_scripted_controller(self, controller: Controller) -> Result<Self> {
+        if controller == Controller::Policy {
+            return Err(SimError::InvalidConfig {
+                field: "high-risk scripted controller".into(),
+                value: controller.name().into(),
+                message: "must be a scripted controller (goal-seeking, vo, keep-course)".into(),
+            });
+        }
+        Ok(Self {
+            scripted: controller,
+            ..self
+        })
     }
 
     pub fn policy_vessels(&self) -> usize {
         self.policy_vessels
+    }
+
+    pub fn scripted_controller(&self) -> Controller {
+        self.scripted
     }
 }
 
@@ -411,7 +440,7 @@ impl HighRisk {
         // Which vessels the policy steers.
         let mut order = [0usize, 1, 2];
         order.shuffle(&mut rng);
-        let mut controllers = [Controller::GoalSeeking; 3];
+        let mut controllers = [self.scripted; 3];
         for &v in order.iter().take(self.policy_vessels) {
             controllers[v] = Controller::Policy;
         }

@@ -811,6 +811,66 @@ mod tests {
         assert!(HighRisk::with_policy_vessels(4).is_err());
     }
 
+    /// The scripted controller of the non-policy vessels is a setting of both generators; it
+    /// changes nothing else (the same z and seed give the same layout).
+    #[test]
+    fn scripted_controllers_are_a_setting() {
+        let env = EnvConfig::default();
+        let strip = |s: &Scenario| {
+            let mut s = s.clone();
+            for v in &mut s.vessels {
+                v.controller = Controller::Policy;
+            }
+            s
+        };
+        let hr = HighRisk::with_policy_vessels(1)
+            .unwrap()
+            .with_scripted_controller(Controller::Vo)
+            .unwrap();
+        assert_eq!(hr.scripted_controller(), Controller::Vo);
+        let wa = WaterAreaA::with_steering_controller(Controller::Vo).unwrap();
+        assert_eq!(wa.steering_controller(), Controller::Vo);
+        let mut vo_targets = 0;
+        for seed in 0..40 {
+            let z = [0.5; 6];
+            let (a, b) = (
+                hr.generate(&z, seed, &env).unwrap(),
+                HighRisk::with_policy_vessels(1)
+                    .unwrap()
+                    .generate(&z, seed, &env)
+                    .unwrap(),
+            );
+            assert_eq!(strip(&a), strip(&b));
+            let kinds: Vec<Controller> = a.vessels.iter().map(|v| v.controller).collect();
+            assert_eq!(kinds.iter().filter(|&&c| c == Controller::Vo).count(), 2);
+            let z = [0.9, 0.3, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5];
+            let (a, b) = (
+                wa.generate(&z, seed, &env).unwrap(),
+                WaterAreaA::new().generate(&z, seed, &env).unwrap(),
+            );
+            assert_eq!(strip(&a), strip(&b));
+            for (va, vb) in a.vessels.iter().zip(&b.vessels) {
+                let expected = match vb.controller {
+                    Controller::GoalSeeking => Controller::Vo,
+                    other => other,
+                };
+                assert_eq!(va.controller, expected);
+            }
+            vo_targets += a
+                .vessels
+                .iter()
+                .filter(|v| v.controller == Controller::Vo)
+                .count();
+        }
+        assert!(vo_targets > 0);
+        assert!(
+            HighRisk::new()
+                .with_scripted_controller(Controller::Policy)
+                .is_err()
+        );
+        assert!(WaterAreaA::with_steering_controller(Controller::KeepCourse).is_err());
+    }
+
     /// Other env configs (short episodes, a large safety circle, a full-size domain, a wide
     /// obstacle clearance) still give valid scenarios.
     #[test]

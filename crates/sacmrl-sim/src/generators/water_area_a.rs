@@ -5,10 +5,11 @@
 //! 1. The own ship `OS` (controller `policy`, seeded heading) sails straight through C and
 //!    reaches it after the time to closest approach T; its goal lies 1.5–2.5 km beyond C.
 //! 2. The main target `TS1` (like every target `keep-course`, or with a 25% chance
-//!    `goal-seeking`) gets its course from the encounter dimension and its speed from the
-//!    speed ratio, and starts where it must start so that at time T it is at C + D·n, with n the
-//!    unit normal of the relative velocity: the closest approach then happens exactly at T with
-//!    distance |D| (the signed DCPA; D > 0 puts the target on the own ship's starboard side).
+//!    `goal-seeking`, or `vo` with [`WaterAreaA::with_steering_controller`]) gets its course
+//!    from the encounter dimension and its speed from the speed ratio, and starts where it
+//!    must start so that at time T it is at C + D·n, with n the unit normal of the relative
+//!    velocity: the closest approach then happens exactly at T with distance |D| (the signed
+//!    DCPA; D > 0 puts the target on the own ship's starboard side).
 //! 3. Extra targets `TS2`, `TS3` (vessel count 3 or 4) get seeded courses and, within the
 //!    spread s, a conflict point shifted along the own route by up to ±s and a DCPA of D ± s:
 //!    spread 0 makes every target converge on the own ship at the same instant.
@@ -139,12 +140,43 @@ const TRACK_MARGIN_M: f64 = 50.0;
 const GOAL_SEEKING_SHARE: f64 = 0.25;
 
 /// The Water Area A generator (`water-area-a`).
-#[derive(Debug, Clone, Default)]
-pub struct WaterAreaA;
+#[derive(Debug, Clone)]
+pub struct WaterAreaA {
+    steering: Controller,
+}
+
+impl Default for WaterAreaA {
+    fn default() -> Self {
+        Self::new()
+    }
+}
 
 impl WaterAreaA {
+    /// Targets that steer for their goal are `goal-seeking`.
     pub fn new() -> Self {
-        Self
+        Self {
+            steering: Controller::GoalSeeking,
+        }
+    }
+
+    /// The controller of the targets that steer for their goal (a seeded quarter of them; the
+    /// others keep course): `goal-seeking` (the default) or `vo` (traffic that keeps to the
+    /// rules). The scenarios are otherwise the same for the same z and seed.
+    pub fn with_steering_controller(controller: Controller) -> Result<Self> {
+        match controller {
+            Controller::GoalSeeking | Controller::Vo => Ok(Self {
+                steering: controller,
+            }),
+            other => Err(SimError::InvalidConfig {
+                field: "water-area-a steering controller".into(),
+                value: other.name().into(),
+                message: "must be goal-seeking or vo".into(),
+            }),
+        }
+    }
+
+    pub fn steering_controller(&self) -> Controller {
+        self.steering
     }
 }
 
@@ -354,7 +386,7 @@ impl WaterAreaA {
         }];
         let goal_past_cpa = rng.random_range(1500.0..2500.0);
         vessels.push(Planned {
-            controller: target_controller(&mut rng),
+            controller: target_controller(&mut rng, self.steering),
             start: main.start,
             heading_deg: main_heading,
             speed_mps: main.speed_mps,
@@ -365,7 +397,7 @@ impl WaterAreaA {
         let spread = DIMS[TARGET_SPREAD].value(z[TARGET_SPREAD]);
         let mut courses = vec![relative_course];
         for _ in 2..n_vessels {
-            let controller = target_controller(&mut rng);
+            let controller = target_controller(&mut rng, self.steering);
             let speed = (ratio * rng.random_range(0.85..1.15)).clamp(0.4, 1.6) * own_speed;
             let shift = (spread * rng.random_range(-1.0..1.0))
                 .clamp(-0.5 * own_speed * tcpa, 0.5 * beyond_m);
@@ -490,9 +522,9 @@ impl WaterAreaA {
     }
 }
 
-fn target_controller(rng: &mut ChaCha8Rng) -> Controller {
+fn target_controller(rng: &mut ChaCha8Rng, steering: Controller) -> Controller {
     if rng.random_bool(GOAL_SEEKING_SHARE) {
-        Controller::GoalSeeking
+        steering
     } else {
         Controller::KeepCourse
     }
