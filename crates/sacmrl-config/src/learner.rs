@@ -31,6 +31,23 @@ pub enum DeviceChoice {
     Cuda,
 }
 
+/// How the learner treats meta-rollouts whose behaviour policy is older than its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OffPolicyCorrection {
+    /// V-trace (Espeholt et al. 2018, IMPALA): the learner re-evaluates a lagged
+    /// meta-rollout with its current network before the update; value targets are V-trace's
+    /// and advantages are GAE with the trace cut by c̄-truncated importance weights π/μ, both
+    /// from the current critic. PPO's clipped ratio stays against the behaviour policy μ (as
+    /// APPO does), which keeps the trust region at the data. Equal to plain PPO + GAE on data
+    /// of the current version.
+    #[default]
+    Vtrace,
+    /// No correction: lagged data is used as if it were on-policy (PPO's ratio against μ, GAE
+    /// on the behaviour values).
+    None,
+}
+
 /// Hyperparameters of the learner. Defaults are the shipped ones; `configs/presets/paper.toml`
 /// holds the paper's Table 1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -78,16 +95,31 @@ pub struct LearnerConfig {
     pub soft_risk_fraction: f64,
     #[serde(default)]
     pub baseline: Baseline,
-    /// Meta-rollouts whose oldest behaviour version lags the learner by more are dropped.
-    /// Default 4.
+    /// Meta-rollouts whose oldest behaviour version lags the learner by more are dropped: the
+    /// hard limit, whatever `off_policy` does with the lag below it. Default 8: with V-trace
+    /// correcting the lag below it, what matters is that the local cluster's pipeline (ingest
+    /// queue, shared-memory buffer, worker outboxes, meta-rollouts in progress) fits, which at
+    /// 4 workers on 2 cores and ~3.5 updates/s is about 5 versions deep.
     #[serde(default = "default_max_policy_lag")]
     pub max_policy_lag: u64,
-    /// Default `cpu`.
+    /// How meta-rollouts collected by an older policy version are learned from. Default
+    /// `vtrace`.
+    #[serde(default)]
+    pub off_policy: OffPolicyCorrection,
+    /// V-trace's ρ̄: truncation of the importance weight π/μ of a step's own action in the
+    /// value targets, > 0. Default 1.
+    #[serde(default = "default_truncation")]
+    pub vtrace_rho_bar: f64,
+    /// V-trace's c̄: truncation of the importance weights that carry the trace (λ) past a step,
+    /// > 0, at most `vtrace_rho_bar`. Default 1.
+    #[serde(default = "default_truncation")]
+    pub vtrace_c_bar: f64,
+    /// Default `auto`: a CUDA device when libtorch sees one, else the CPU.
     #[serde(default = "default_device")]
     pub device: DeviceChoice,
-    /// libtorch intra-op threads; 0 keeps libtorch's default (one per core). Several training
-    /// processes on one machine should use 1 each: oversubscribed threads made two concurrent
-    /// runs on 2 cores about 5× slower here. Default 0.
+    /// libtorch intra-op threads; 0 (the default) sets them from the cores this process may
+    /// use, less one per rollout worker on the same host ([`LearnerConfig::threads_for`]):
+    /// oversubscribed threads made two concurrent runs on 2 cores about 5× slower here.
     #[serde(default)]
     pub torch_threads: usize,
 }
@@ -120,10 +152,13 @@ fn default_soft_risk_fraction() -> f64 {
     0.8
 }
 fn default_max_policy_lag() -> u64 {
-    4
+    8
+}
+fn default_truncation() -> f64 {
+    1.0
 }
 fn default_device() -> DeviceChoice {
-    DeviceChoice::Cpu
+    DeviceChoice::Auto
 }
 
 impl Default for LearnerConfig {
@@ -133,6 +168,17 @@ impl Default for LearnerConfig {
 }
 
 impl LearnerConfig {
+    /// The libtorch threads to use on a host with `cores` usable cores and `colocated_workers`
+    /// busy rollout-worker threads beside the learner: `torch_threads` when set, else
+    /// `max(1, cores − colocated_workers)`.
+    pub fn threads_for(&self, cores: usize, colocated_workers: usize) -> usize {
+        if self.torch_threads > 0 {
+            self.torch_threads
+        } else {
+            cores.saturating_sub(colocated_workers).max(1)
+        }
+    }
+
     pub fn validate(&self) -> Result<(), LearnerConfigError> {
         let bad = |field: &'static str, value: String, message: &str| LearnerConfigError::Field {
             field,
@@ -175,6 +221,25 @@ impl LearnerConfig {
                 return Err(bad(field, "0".into(), "must be ≥ 1"));
             }
         }
+        for (field, v) in [
+            ("vtrace_rho_bar", self.vtrace_rho_bar),
+            ("vtrace_c_bar", self.vtrace_c_bar),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(
+                    field,
+                    v.to_string(),
+                    "must be a positive finite number",
+                ));
+            }
+        }
+        if self.vtrace_c_bar > self.vtrace_rho_bar {
+            return Err(bad(
+                "vtrace_c_bar",
+                self.vtrace_c_bar.to_string(),
+                "must be at most vtrace_rho_bar (V-trace's c̄ ≤ ρ̄)",
+            ));
+        }
         self.inner.validate()?;
         self.outer.validate()?;
         Ok(())
@@ -186,10 +251,24 @@ mod tests {
     use super::*;
 
     #[test]
+    fn threads_come_from_the_cores_left_by_the_workers() {
+        let auto = LearnerConfig::default();
+        assert_eq!(auto.threads_for(2, 0), 2);
+        assert_eq!(auto.threads_for(2, 1), 1);
+        assert_eq!(auto.threads_for(2, 4), 1);
+        assert_eq!(auto.threads_for(16, 3), 13);
+        let fixed = LearnerConfig {
+            torch_threads: 3,
+            ..LearnerConfig::default()
+        };
+        assert_eq!(fixed.threads_for(2, 1), 3);
+    }
+
+    #[test]
     fn the_empty_learner_config_is_the_default_and_valid() {
         let config = LearnerConfig::default();
         assert_eq!(config, toml::from_str::<LearnerConfig>("").unwrap());
-        assert_eq!(config.device, DeviceChoice::Cpu);
+        assert_eq!(config.device, DeviceChoice::Auto);
         assert_eq!(config.outer, OuterCombination::default());
         config.validate().unwrap();
         let error = toml::from_str::<LearnerConfig>("learning_rate = 0.1").unwrap_err();

@@ -1,12 +1,23 @@
 //! The learner's update: from a batch of whole meta-rollouts to new weights.
 //!
 //! One update, on N meta-rollouts (one per task, M = 1):
-//! 1. GAE per vessel slot over the acting steps of each meta-rollout, from the behaviour values;
-//!    episode ends inside a meta-rollout cut the bootstrap (the recurrent state carries on).
+//! 1. Targets per vessel slot over the acting steps of each meta-rollout; episode ends inside a
+//!    meta-rollout cut the bootstrap (the recurrent state carries on). Data of the learner's
+//!    current version: GAE on the behaviour values. Data of an older version (a lagged worker;
+//!    `learner.off_policy = "vtrace"`): the current network first re-evaluates it without
+//!    gradient (the proximal policy π and critic V), then V-trace value targets and
+//!    trace-truncated advantages ([`vtrace_gae`](crate::objectives::vtrace_gae)), with PPO's
+//!    clipped ratio still taken against the behaviour policy μ (as APPO does): the trust
+//!    region stays anchored at the data, so a lagged batch cannot move the policy further
+//!    than a fresh one. `max_policy_lag` is the hard limit beyond which a meta-rollout is
+//!    dropped instead.
 //! 2. The chunks (truncated-BPTT windows, each with the behaviour recurrent state at its start)
 //!    are padded to one length and shuffled into minibatches; for `epochs` passes the network
-//!    is unrolled over each window (`PolicyNet::forward_step`, slots that did not act keep their
-//!    state, exactly as in the worker).
+//!    is unrolled over each window with [`PolicyNet::forward_acting`]: only the slots that act
+//!    run the recurrence (slots that do not act at a step keep their state, exactly as in the
+//!    worker), everything that does not depend on the recurrent state is one batched op per
+//!    minibatch, and the heads and losses see only acting entries. `tests` hold it equal to
+//!    the step-by-step dense unroll (loss and every gradient).
 //! 3. Loss per minibatch = the inner actor-critic loss (clipped surrogate, value, entropy) combined
 //!    with SGMRA (Eq. 10) per `OuterCombination`, plus the ATOC gate classifier loss. Eq. 10 is
 //!    linear in the per-step log-probs, so each minibatch contributes the SGMRA term of its own
@@ -21,6 +32,7 @@
 //!    gradient-norm clipping.
 
 use std::path::Path;
+use std::time::Instant;
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -31,10 +43,10 @@ use tch::{Device, Kind, Tensor, nn};
 use sacmrl_infer::{ModelConfig, PolicyWeights};
 use sacmrl_rollout::MetaRollout;
 
-use crate::model::{ModelError, PolicyNet, SequenceInputs, gate_classifier_loss};
+use crate::model::{ActingPlan, ModelError, PolicyNet, SequenceInputs, gate_classifier_loss};
 use crate::objectives::{
-    CombineLosses as _, ObjectiveError, gae, inner_loss, log_prob_and_entropy, sgmra_surrogate,
-    soft_risk_alpha, tail_sample_weights,
+    CombineLosses as _, ObjectiveError, VtraceTruncation, gae, inner_loss, log_prob_and_entropy,
+    sgmra_surrogate, soft_risk_alpha, tail_sample_weights, vtrace_gae,
 };
 
 /// Errors of the learner.
@@ -58,7 +70,9 @@ pub enum LearnerError {
     Checkpoint { path: String, message: String },
 }
 
-pub use sacmrl_config::learner::{DeviceChoice, LearnerConfig, LearnerConfigError};
+pub use sacmrl_config::learner::{
+    DeviceChoice, LearnerConfig, LearnerConfigError, OffPolicyCorrection,
+};
 
 /// The tch device of a [`DeviceChoice`] (the choice itself is config data in `sacmrl-config`,
 /// which links no libtorch).
@@ -95,6 +109,27 @@ impl From<LearnerConfigError> for LearnerError {
     }
 }
 
+/// The cores this process may use for libtorch: `OMP_NUM_THREADS` where it is set to a
+/// positive number (the user's word), else `std::thread::available_parallelism` (which
+/// honours affinity and cgroup quotas), 1 if unknown.
+pub fn available_cores() -> usize {
+    std::env::var("OMP_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.trim().parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// Sets libtorch's intra-op threads (at least 1) for the calling thread's work.
+pub fn set_torch_threads(n: usize) {
+    tch::set_num_threads(n.max(1) as i32);
+}
+
+/// libtorch's intra-op thread count in this process (what `torch_threads` set).
+pub fn torch_threads() -> i32 {
+    tch::get_num_threads()
+}
+
 /// What one update did (means over minibatches).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct UpdateStats {
@@ -115,6 +150,85 @@ pub struct UpdateStats {
     pub cvar: f64,
     pub mean_return: f64,
     pub grad_norm: f64,
+    /// Mean over the batch's meta-rollouts of how many versions their oldest behaviour policy
+    /// lags the learner.
+    pub policy_lag_mean: f64,
+    pub policy_lag_max: u64,
+    /// Share of the batch's meta-rollouts collected (partly) by an older version.
+    pub lagged_share: f64,
+    /// Mean importance weight π/μ over the acting steps (1 for data of the current version).
+    pub is_weight_mean: f64,
+    pub is_weight_max: f64,
+    /// Share of acting steps whose importance weight exceeded ρ̄ and was truncated.
+    pub is_weight_truncated_share: f64,
+    /// Where the update's wall time went (on a GPU the phases overlap: kernels run
+    /// asynchronously, so read the total there).
+    pub seconds: PhaseSeconds,
+}
+
+/// Wall time of an update's phases, in seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhaseSeconds {
+    /// Checks, the proximal re-evaluation of lagged data, targets, batch-wide quantities.
+    pub prepare: f64,
+    /// Laying out minibatches (host arrays to tensors).
+    pub batch: f64,
+    /// The forward unroll and the losses.
+    pub forward: f64,
+    pub backward: f64,
+    /// Gradient clipping and Adam.
+    pub optimizer: f64,
+    pub total: f64,
+}
+
+/// An update's batch, ready for the epochs.
+struct Prepared {
+    targets: Vec<Vec<ChunkTargets>>,
+    chunk_ids: Vec<(usize, usize)>,
+    max_len: usize,
+    alpha: f64,
+    sgmra_scale: f64,
+    returns: Tensor,
+    weights: Tensor,
+    tail_weights: Option<Vec<f32>>,
+    stats: UpdateStats,
+}
+
+/// Lag over meta-rollouts; importance weights π/μ (before truncation) over the acting steps of
+/// the corrected ones (on-policy steps count as weight 1).
+fn off_policy_stats(
+    learner: &Learner,
+    batch: &[MetaRollout],
+    targets: &[Vec<ChunkTargets>],
+) -> OffPolicyStats {
+    let lags: Vec<u64> = batch.iter().map(|m| learner.policy_lag(m)).collect();
+    let n = batch.len().max(1) as f64;
+    let (mut sum, mut max, mut truncated, mut count) = (0.0f64, 0.0f64, 0u64, 0u64);
+    for (m, chunk_targets) in batch.iter().zip(targets) {
+        for (c, target) in m.chunks.iter().zip(chunk_targets) {
+            for k in 0..c.steps * c.n_vessels {
+                if c.active[k] <= 0.5 {
+                    continue;
+                }
+                let ratio = f64::from(target.ratio[k]);
+                sum += ratio;
+                max = max.max(ratio);
+                if ratio > learner.config.vtrace_rho_bar {
+                    truncated += 1;
+                }
+                count += 1;
+            }
+        }
+    }
+    let steps = count.max(1) as f64;
+    OffPolicyStats {
+        lag_mean: lags.iter().sum::<u64>() as f64 / n,
+        lag_max: lags.iter().copied().max().unwrap_or(0),
+        lagged_share: lags.iter().filter(|&&l| l > 0).count() as f64 / n,
+        weight_mean: if count == 0 { 1.0 } else { sum / steps },
+        weight_max: if count == 0 { 1.0 } else { max },
+        weight_truncated_share: truncated as f64 / steps,
+    }
 }
 
 /// Adam with per-parameter learning rates and checkpointable moments.
@@ -207,28 +321,82 @@ pub struct Learner {
     device: Device,
 }
 
-/// GAE targets of one chunk: (advantages, returns), each `[S_c, V]`.
-type ChunkTargets = (Vec<f32>, Vec<f32>);
+/// What the losses of one chunk learn towards, each `[S_c, V]` in the chunk's layout (only the
+/// acting entries are meaningful).
+#[derive(Debug, Clone)]
+struct ChunkTargets {
+    advantage: Vec<f32>,
+    returns: Vec<f32>,
+    /// The critic's value the targets were computed from (the current critic's for lagged
+    /// data, the behaviour's otherwise): the value clip's centre.
+    value: Vec<f32>,
+    /// π/μ, the current policy's probability of the taken action over the behaviour's
+    /// (1 where the data is of the current version), before truncation.
+    ratio: Vec<f32>,
+}
 
-/// The padded tensors of a batch of chunks.
-struct ChunkTensors {
+/// One minibatch of chunks as [`PolicyNet::forward_acting`] takes it, with the targets of its
+/// acting entries (`[N]`, in the plan's entry order).
+struct Minibatch {
     inputs: SequenceInputs,
-    active: Tensor,
+    h0: Tensor,
+    plan: ActingPlan,
+    n_entries: usize,
     action: Tensor,
-    behaviour_log_prob: Tensor,
-    behaviour_value: Tensor,
+    log_prob: Tensor,
+    value: Tensor,
     advantage: Tensor,
     returns: Tensor,
-    h0: Tensor,
+    /// `[N]` i64: the entry's meta-rollout in the batch.
     meta_index: Tensor,
+    /// `[N]`: the IS weight times the tail weight; `None` where every one is 1.
+    sample_weight: Option<Tensor>,
+    /// The chunk and the `t·V + v` index of each entry, to write per-entry results back.
+    entry_source: Vec<(usize, usize)>,
+}
+
+/// The losses of one minibatch, attached to the graph, and its detached diagnostics.
+struct MinibatchLoss {
+    total: Tensor,
+    policy: f64,
+    value: f64,
+    entropy: f64,
+    approx_kl: f64,
+    clip_fraction: f64,
+    gate: f64,
+    sgmra: f64,
+    quantile: f64,
+    cvar: f64,
+}
+
+/// What the minibatch loss needs of the whole batch (Eq. 10's quantities are batch-wide).
+struct BatchContext<'a> {
+    n_meta: usize,
+    alpha: f64,
+    sgmra_scale: f64,
+    returns: &'a Tensor,
+    weights: &'a Tensor,
+    tail_weights: Option<&'a [f32]>,
+}
+
+/// Staleness and importance-weight statistics of one update's batch.
+#[derive(Debug, Clone, Copy, Default)]
+struct OffPolicyStats {
+    lag_mean: f64,
+    lag_max: u64,
+    lagged_share: f64,
+    weight_mean: f64,
+    weight_max: f64,
+    weight_truncated_share: f64,
 }
 
 impl Learner {
     pub fn new(model: ModelConfig, config: LearnerConfig, seed: u64) -> Result<Self, LearnerError> {
         config.validate()?;
-        if config.torch_threads > 0 {
-            tch::set_num_threads(config.torch_threads as i32);
-        }
+        // `torch_threads = 0`: every core this process may use (cgroup limits included, which
+        // libtorch's own default ignores); callers with rollout workers beside the learner set
+        // `torch_threads` from `LearnerConfig::threads_for` first.
+        tch::set_num_threads(config.threads_for(available_cores(), 0) as i32);
         tch::manual_seed(seed as i64);
         let device = config.device.device();
         let vs = nn::VarStore::new(device);
@@ -282,107 +450,249 @@ impl Learner {
         Ok(self.net.export_weights(self.policy_version)?)
     }
 
-    /// Whether a meta-rollout is too stale to learn from.
-    pub fn is_stale(&self, m: &MetaRollout) -> bool {
+    /// How many versions the oldest behaviour policy of a meta-rollout lags the learner.
+    pub fn policy_lag(&self, m: &MetaRollout) -> u64 {
         let oldest = m.chunks.iter().map(|c| c.policy_version).min().unwrap_or(0);
-        self.policy_version.saturating_sub(oldest) > self.config.max_policy_lag
+        self.policy_version.saturating_sub(oldest)
     }
 
-    /// GAE for every acting step of a meta-rollout, in chunk layout: (advantages, returns) per
-    /// chunk, `[S_c, V]` each.
-    fn advantages(&self, m: &MetaRollout) -> Result<Vec<ChunkTargets>, LearnerError> {
+    /// Whether a meta-rollout is too stale to learn from (lag > `max_policy_lag`).
+    pub fn is_stale(&self, m: &MetaRollout) -> bool {
+        self.policy_lag(m) > self.config.max_policy_lag
+    }
+
+    /// Whether the learner re-evaluates a meta-rollout with its current network before
+    /// learning from it (V-trace), instead of using the behaviour log-probs and values.
+    fn corrects(&self, m: &MetaRollout) -> bool {
+        self.config.off_policy == OffPolicyCorrection::Vtrace
+            && m.chunks
+                .iter()
+                .any(|c| c.policy_version != self.policy_version)
+    }
+
+    /// The targets of every chunk of a meta-rollout, per vessel slot over its acting steps
+    /// (episode ends inside the meta-rollout cut the bootstrap). `proximal`, when given, holds
+    /// the current network's log-prob of the taken action and value at every acting entry of
+    /// each chunk (`[S_c, V]`): then V-trace; otherwise GAE on the behaviour values.
+    fn targets(
+        &self,
+        m: &MetaRollout,
+        proximal: Option<&[(Vec<f32>, Vec<f32>)]>,
+    ) -> Result<Vec<ChunkTargets>, LearnerError> {
         let v_n = m.chunks.first().map(|c| c.n_vessels).unwrap_or(0);
         let mut out: Vec<ChunkTargets> = m
             .chunks
             .iter()
-            .map(|c| (vec![0.0; c.steps * v_n], vec![0.0; c.steps * v_n]))
+            .enumerate()
+            .map(|(ci, c)| {
+                let (ratio, value) = match proximal {
+                    Some(p) => (
+                        p[ci]
+                            .0
+                            .iter()
+                            .zip(&c.behaviour_log_prob)
+                            .map(|(current, behaviour)| (current - behaviour).exp())
+                            .collect(),
+                        p[ci].1.clone(),
+                    ),
+                    None => (vec![1.0; c.steps * v_n], c.behaviour_value.clone()),
+                };
+                let n = c.steps * v_n;
+                ChunkTargets {
+                    advantage: vec![0.0; n],
+                    returns: vec![0.0; n],
+                    value,
+                    ratio,
+                }
+            })
             .collect();
+        let truncation = VtraceTruncation {
+            rho_bar: self.config.vtrace_rho_bar,
+            c_bar: self.config.vtrace_c_bar,
+        };
         for v in 0..v_n {
             let mut idx = Vec::new();
-            let (mut rewards, mut values, mut dones) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut rewards, mut values, mut dones, mut ratios) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
             for (ci, c) in m.chunks.iter().enumerate() {
                 for t in 0..c.steps {
                     let k = t * v_n + v;
                     if c.active[k] > 0.5 {
                         idx.push((ci, k));
                         rewards.push(c.reward[k]);
-                        values.push(c.behaviour_value[k]);
+                        values.push(out[ci].value[k]);
                         dones.push(c.done[k] > 0.5);
+                        ratios.push(out[ci].ratio[k]);
                     }
                 }
             }
             if idx.is_empty() {
                 continue;
             }
-            let (adv, ret) = gae(
-                &rewards,
-                &values,
-                0.0,
-                &dones,
-                self.config.gamma as f32,
-                self.config.gae_lambda as f32,
-            )?;
+            let (adv, ret) = if proximal.is_some() {
+                let (adv, ret) = vtrace_gae(
+                    &rewards,
+                    &values,
+                    0.0,
+                    &dones,
+                    &ratios,
+                    self.config.gamma as f32,
+                    self.config.gae_lambda as f32,
+                    truncation,
+                )?;
+                (adv, ret)
+            } else {
+                gae(
+                    &rewards,
+                    &values,
+                    0.0,
+                    &dones,
+                    self.config.gamma as f32,
+                    self.config.gae_lambda as f32,
+                )?
+            };
             for (n, &(ci, k)) in idx.iter().enumerate() {
-                out[ci].0[k] = adv[n];
-                out[ci].1[k] = ret[n];
+                out[ci].advantage[k] = adv[n];
+                out[ci].returns[k] = ret[n];
             }
         }
         Ok(out)
     }
 
-    fn chunk_tensors(
+    /// Lays out a minibatch of chunks (`chunk_ids` = (meta-rollout, chunk) pairs), padded to
+    /// `len` steps. `targets` may be `None` for the proximal pass, which reads only the inputs
+    /// and the taken actions. With `compact_slots` the layout keeps only the vessel slots the
+    /// losses can see (the tests compare with the full layout).
+    fn minibatch(
         &self,
         batch: &[MetaRollout],
         chunk_ids: &[(usize, usize)],
-        gae_out: &[Vec<ChunkTargets>],
+        targets: Option<&[Vec<ChunkTargets>]>,
+        tail_weights: Option<&[f32]>,
         len: usize,
-    ) -> ChunkTensors {
+        compact_slots: bool,
+    ) -> Minibatch {
         let first = &batch[chunk_ids[0].0].chunks[chunk_ids[0].1];
         let (v_n, d, h_dim) = (first.n_vessels, first.obs_dim, first.hidden);
         let b = chunk_ids.len();
-        let sv = len * b * v_n;
+        // The slots the losses can see in any chunk of the minibatch: those that act and
+        // those an acting vessel reads (communication). Every other slot (absent vessels,
+        // scripted ones out of range) cannot change an acting output — attention gives it
+        // weight exactly 0 — so the layout leaves it out.
+        let slots: Vec<usize> = if compact_slots {
+            let mut needed = vec![false; v_n];
+            for &(mi, ci) in chunk_ids {
+                let c = &batch[mi].chunks[ci];
+                for t in 0..c.steps {
+                    for i in 0..v_n {
+                        if c.active[t * v_n + i] <= 0.5 {
+                            continue;
+                        }
+                        needed[i] = true;
+                        let mask = &c.comm_mask[(t * v_n + i) * v_n..(t * v_n + i + 1) * v_n];
+                        for (j, &m) in mask.iter().enumerate() {
+                            needed[j] |= m > 0.5;
+                        }
+                    }
+                }
+            }
+            let kept: Vec<usize> = (0..v_n).filter(|&v| needed[v]).collect();
+            if kept.is_empty() { vec![0] } else { kept }
+        } else {
+            (0..v_n).collect()
+        };
+        let vk = slots.len();
+        let sv = len * b * vk;
         let mut obs = vec![0f32; sv * d];
         let mut prev_action = vec![-1i64; sv];
         let mut prev_reward = vec![0f32; sv];
         let mut prev_done = vec![0f32; sv];
-        let mut comm = vec![0f32; sv * v_n];
-        let mut active = vec![0f32; sv];
-        let mut action = vec![0i64; sv];
-        let mut blp = vec![0f32; sv];
-        let mut bval = vec![0f32; sv];
-        let mut adv = vec![0f32; sv];
-        let mut ret = vec![0f32; sv];
-        let mut h0 = vec![0f32; b * v_n * h_dim];
-        let mut meta = vec![0i64; b];
+        let mut comm = vec![0f32; sv * vk];
+        let mut h0 = vec![0f32; b * vk * h_dim];
         for (bi, &(mi, ci)) in chunk_ids.iter().enumerate() {
             let c = &batch[mi].chunks[ci];
-            meta[bi] = mi as i64;
-            h0[bi * v_n * h_dim..(bi + 1) * v_n * h_dim].copy_from_slice(&c.h0);
-            let (a, r) = &gae_out[mi][ci];
+            for (a, &v) in slots.iter().enumerate() {
+                let dst = (bi * vk + a) * h_dim;
+                h0[dst..dst + h_dim].copy_from_slice(&c.h0[v * h_dim..(v + 1) * h_dim]);
+            }
             for t in 0..c.steps {
-                for v in 0..v_n {
-                    let src = t * v_n + v;
-                    let dst = (t * b + bi) * v_n + v;
+                for (a, &v) in slots.iter().enumerate() {
+                    let (src, dst) = (t * v_n + v, (t * b + bi) * vk + a);
                     obs[dst * d..(dst + 1) * d].copy_from_slice(&c.obs[src * d..(src + 1) * d]);
                     prev_action[dst] = c.prev_action[src];
                     prev_reward[dst] = c.prev_reward[src];
                     prev_done[dst] = c.prev_done[src];
-                    comm[dst * v_n..(dst + 1) * v_n]
-                        .copy_from_slice(&c.comm_mask[src * v_n..(src + 1) * v_n]);
-                    active[dst] = c.active[src];
-                    action[dst] = c.action[src].max(0);
-                    blp[dst] = c.behaviour_log_prob[src];
-                    bval[dst] = c.behaviour_value[src];
-                    adv[dst] = a[src];
-                    ret[dst] = r[src];
+                    for (e, &w) in slots.iter().enumerate() {
+                        comm[dst * vk + e] = c.comm_mask[src * v_n + w];
+                    }
+                }
+            }
+        }
+
+        // Rows: the (chunk, kept slot) pairs that act at least once; entries: their acting
+        // steps, step-major (t·R + r), the order of every per-entry tensor.
+        let mut rows: Vec<(usize, usize, usize)> = Vec::new(); // (chunk, slot, kept index)
+        for (bi, &(mi, ci)) in chunk_ids.iter().enumerate() {
+            let c = &batch[mi].chunks[ci];
+            for (a, &v) in slots.iter().enumerate() {
+                if (0..c.steps).any(|t| c.active[t * v_n + v] > 0.5) {
+                    rows.push((bi, v, a));
+                }
+            }
+        }
+        let n_rows = rows.len();
+        let mut row_active = vec![false; len * n_rows];
+        let mut entry_source = Vec::new();
+        let mut action = Vec::new();
+        let (mut log_prob, mut value, mut advantage, mut returns, mut meta, mut weight) = (
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+        );
+        for t in 0..len {
+            for (r, &(bi, v, _)) in rows.iter().enumerate() {
+                let (mi, ci) = chunk_ids[bi];
+                let c = &batch[mi].chunks[ci];
+                let k = t * v_n + v;
+                if t >= c.steps || c.active[k] <= 0.5 {
+                    continue;
+                }
+                row_active[t * n_rows + r] = true;
+                entry_source.push((bi, k));
+                action.push(c.action[k].max(0));
+                meta.push(mi as i64);
+                if let Some(targets) = targets {
+                    let target = &targets[mi][ci];
+                    log_prob.push(c.behaviour_log_prob[k]);
+                    value.push(target.value[k]);
+                    advantage.push(target.advantage[k]);
+                    returns.push(target.returns[k]);
+                    let tail = tail_weights.map_or(1.0, |w| w[mi]);
+                    weight.push(tail);
                 }
             }
         }
         let dev = self.device;
-        let (l, b, v, d, h) = (len as i64, b as i64, v_n as i64, d as i64, h_dim as i64);
+        let (l, b, v, d, h) = (len as i64, b as i64, vk as i64, d as i64, h_dim as i64);
         let f = |x: &[f32], shape: &[i64]| Tensor::from_slice(x).view(shape).to_device(dev);
         let i = |x: &[i64], shape: &[i64]| Tensor::from_slice(x).view(shape).to_device(dev);
-        ChunkTensors {
+        let n = entry_source.len() as i64;
+        let rows_flat: Vec<i64> = rows
+            .iter()
+            .map(|&(bi, _, a)| (bi * vk + a) as i64)
+            .collect();
+        let vector = |x: &[f32]| {
+            if x.is_empty() {
+                Tensor::zeros([n], (Kind::Float, dev))
+            } else {
+                f(x, &[n])
+            }
+        };
+        let sample_weight = (weight.iter().any(|&w| w != 1.0)).then(|| f(&weight, &[n]));
+        Minibatch {
             inputs: SequenceInputs {
                 obs: f(&obs, &[l, b, v, d]),
                 prev_action: i(&prev_action, &[l, b, v]),
@@ -390,15 +700,131 @@ impl Learner {
                 prev_done: f(&prev_done, &[l, b, v]),
                 comm_mask: f(&comm, &[l, b, v, v]),
             },
-            active: f(&active, &[l, b, v]),
-            action: i(&action, &[l, b, v]),
-            behaviour_log_prob: f(&blp, &[l, b, v]),
-            behaviour_value: f(&bval, &[l, b, v]),
-            advantage: f(&adv, &[l, b, v]),
-            returns: f(&ret, &[l, b, v]),
             h0: f(&h0, &[b, v, h]),
-            meta_index: i(&meta, &[b]),
+            plan: ActingPlan::new(len, &rows_flat, &row_active),
+            n_entries: entry_source.len(),
+            action: i(&action, &[n]),
+            log_prob: vector(&log_prob),
+            value: vector(&value),
+            advantage: vector(&advantage),
+            returns: vector(&returns),
+            meta_index: i(&meta, &[n]),
+            sample_weight,
+            entry_source,
         }
+    }
+
+    /// The current network's log-prob of the taken action and value at every acting step of
+    /// the meta-rollouts it [`corrects`](Self::corrects), per chunk (`[S_c, V]`); `None` for
+    /// the others. No gradient.
+    #[allow(clippy::type_complexity)]
+    fn proximal(
+        &self,
+        batch: &[MetaRollout],
+        max_len: usize,
+    ) -> Result<Vec<Option<Vec<(Vec<f32>, Vec<f32>)>>>, LearnerError> {
+        let mut out: Vec<Option<Vec<(Vec<f32>, Vec<f32>)>>> = batch
+            .iter()
+            .map(|m| {
+                self.corrects(m).then(|| {
+                    m.chunks
+                        .iter()
+                        .map(|c| {
+                            let n = c.steps * c.n_vessels;
+                            (vec![0.0; n], vec![0.0; n])
+                        })
+                        .collect()
+                })
+            })
+            .collect();
+        let chunk_ids: Vec<(usize, usize)> = batch
+            .iter()
+            .enumerate()
+            .filter(|(mi, _)| out[*mi].is_some())
+            .flat_map(|(mi, m)| (0..m.chunks.len()).map(move |ci| (mi, ci)))
+            .collect();
+        tch::no_grad(|| -> Result<(), LearnerError> {
+            for ids in chunk_ids.chunks(self.config.minibatch_chunks) {
+                let mb = self.minibatch(batch, ids, None, None, max_len, true);
+                if mb.n_entries == 0 {
+                    continue;
+                }
+                let net_out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
+                let (log_prob, _) = log_prob_and_entropy(&net_out.logits, &mb.action)?;
+                let log_prob = Vec::<f32>::try_from(&log_prob.to_device(Device::Cpu))?;
+                let value = Vec::<f32>::try_from(&net_out.value.to_device(Device::Cpu))?;
+                for (e, &(bi, k)) in mb.entry_source.iter().enumerate() {
+                    let (mi, ci) = ids[bi];
+                    let chunk = &mut out[mi].as_mut().expect("selected above")[ci];
+                    chunk.0[k] = log_prob[e];
+                    chunk.1[k] = value[e];
+                }
+            }
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// The loss of one minibatch: inner actor-critic loss, the minibatch's share of SGMRA, the
+    /// gate classifier.
+    fn minibatch_loss(
+        &self,
+        mb: &Minibatch,
+        context: &BatchContext<'_>,
+    ) -> Result<MinibatchLoss, LearnerError> {
+        let out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
+        let n = mb.n_entries as i64;
+        let (lp, ent) = log_prob_and_entropy(&out.logits, &mb.action)?;
+        let mask = Tensor::ones([n], (Kind::Float, self.device));
+        let inner = inner_loss(
+            &self.config.inner,
+            &lp,
+            &mb.log_prob,
+            &mb.advantage,
+            &out.value,
+            &mb.value,
+            &mb.returns,
+            &ent,
+            &mask,
+            mb.sample_weight.as_ref(),
+        )?;
+        let (mut quantile, mut cvar) = (0.0, 0.0);
+        let sgmra = if self.config.outer.uses_sgmra() {
+            // Σ over the minibatch's steps of each meta-rollout's log-probs → [N_meta, 1].
+            let n_meta = context.n_meta as i64;
+            let sums = Tensor::zeros([n_meta], (Kind::Float, self.device)).index_add(
+                0,
+                &mb.meta_index,
+                &lp,
+            );
+            let out = sgmra_surrogate(
+                context.returns,
+                context.weights,
+                &(sums.view([n_meta, 1]) * context.sgmra_scale),
+                context.alpha,
+                self.config.baseline,
+            )?;
+            quantile = out.quantile;
+            cvar = out.cvar_estimate;
+            Some(out.loss)
+        } else {
+            None
+        };
+        let gate_loss =
+            gate_classifier_loss(&out.gate_prob, &out.value_comm, &out.value_nocomm, &mask);
+        let total = self.config.outer.combine(&inner.total, sgmra.as_ref())? + &gate_loss;
+        Ok(MinibatchLoss {
+            policy: inner.policy.double_value(&[]),
+            value: inner.value.double_value(&[]),
+            entropy: inner.entropy.double_value(&[]),
+            approx_kl: inner.approx_kl,
+            clip_fraction: inner.clip_fraction,
+            gate: gate_loss.double_value(&[]),
+            sgmra: sgmra.as_ref().map(|s| s.double_value(&[])).unwrap_or(0.0),
+            quantile,
+            cvar,
+            total,
+        })
     }
 
     /// One update on a batch of whole meta-rollouts; `progress` ∈ [0, 1] is the share of
@@ -408,6 +834,95 @@ impl Learner {
         batch: &[MetaRollout],
         progress: f64,
     ) -> Result<UpdateStats, LearnerError> {
+        let started = Instant::now();
+        let prepared = self.prepare(batch, progress)?;
+        let mut seconds = PhaseSeconds {
+            prepare: started.elapsed().as_secs_f64(),
+            ..Default::default()
+        };
+        let mut lap = Instant::now();
+        let mut split = |slot: &mut f64| {
+            let now = Instant::now();
+            *slot += (now - lap).as_secs_f64();
+            lap = now;
+        };
+        let mut chunk_ids = prepared.chunk_ids.clone();
+        let context = BatchContext {
+            n_meta: batch.len(),
+            alpha: prepared.alpha,
+            sgmra_scale: prepared.sgmra_scale,
+            returns: &prepared.returns,
+            weights: &prepared.weights,
+            tail_weights: prepared.tail_weights.as_deref(),
+        };
+        let mut stats = prepared.stats.clone();
+        let mut count = 0.0;
+        for _ in 0..self.config.epochs {
+            chunk_ids.shuffle(&mut self.rng);
+            for ids in chunk_ids.chunks(self.config.minibatch_chunks) {
+                let mb = self.minibatch(
+                    batch,
+                    ids,
+                    Some(&prepared.targets),
+                    context.tail_weights,
+                    prepared.max_len,
+                    true,
+                );
+                split(&mut seconds.batch);
+                if mb.n_entries == 0 {
+                    continue; // no vessel acted in these chunks: nothing to learn
+                }
+                let loss = self.minibatch_loss(&mb, &context)?;
+                split(&mut seconds.forward);
+                self.adam.zero_grad();
+                loss.total.backward();
+                split(&mut seconds.backward);
+                stats.grad_norm += self.adam.clip_grad_norm(self.config.max_grad_norm);
+                self.adam.step();
+                split(&mut seconds.optimizer);
+                stats.policy_loss += loss.policy;
+                stats.value_loss += loss.value;
+                stats.entropy += loss.entropy;
+                stats.approx_kl += loss.approx_kl;
+                stats.clip_fraction += loss.clip_fraction;
+                stats.gate_loss += loss.gate;
+                stats.sgmra_loss += loss.sgmra;
+                if self.config.outer.uses_sgmra() {
+                    stats.quantile = loss.quantile;
+                    stats.cvar = loss.cvar;
+                }
+                count += 1.0;
+            }
+        }
+        if count == 0.0 {
+            return Err(LearnerError::Batch(
+                "no policy vessel acted in any meta-rollout of the batch".into(),
+            ));
+        }
+        for x in [
+            &mut stats.policy_loss,
+            &mut stats.value_loss,
+            &mut stats.entropy,
+            &mut stats.approx_kl,
+            &mut stats.clip_fraction,
+            &mut stats.gate_loss,
+            &mut stats.sgmra_loss,
+            &mut stats.grad_norm,
+        ] {
+            *x /= count;
+        }
+        self.policy_version += 1;
+        self.updates += 1;
+        stats.policy_version = self.policy_version;
+        seconds.total = started.elapsed().as_secs_f64();
+        stats.seconds = seconds;
+        Ok(stats)
+    }
+
+    /// Everything of an update that comes before the epochs: checks, the proximal pass for
+    /// lagged data, targets, the batch-wide SGMRA quantities and the statistics that do not
+    /// depend on the minibatches.
+    fn prepare(&self, batch: &[MetaRollout], progress: f64) -> Result<Prepared, LearnerError> {
         if batch.is_empty() {
             return Err(LearnerError::Batch("no meta-rollouts".into()));
         }
@@ -425,21 +940,23 @@ impl Learner {
                 "chunks with different vessel counts in one batch".into(),
             ));
         }
-        let gae_out: Vec<_> = batch
-            .iter()
-            .map(|m| self.advantages(m))
-            .collect::<Result<_, _>>()?;
-        let mut chunk_ids: Vec<(usize, usize)> = batch
-            .iter()
-            .enumerate()
-            .flat_map(|(mi, m)| (0..m.chunks.len()).map(move |ci| (mi, ci)))
-            .collect();
         let max_len = batch
             .iter()
             .flat_map(|m| &m.chunks)
             .map(|c| c.steps)
             .max()
             .unwrap_or(1);
+        let proximal = self.proximal(batch, max_len)?;
+        let targets: Vec<Vec<ChunkTargets>> = batch
+            .iter()
+            .zip(&proximal)
+            .map(|(m, p)| self.targets(m, p.as_deref()))
+            .collect::<Result<_, _>>()?;
+        let chunk_ids: Vec<(usize, usize)> = batch
+            .iter()
+            .enumerate()
+            .flat_map(|(mi, m)| (0..m.chunks.len()).map(move |ci| (mi, ci)))
+            .collect();
 
         // SGMRA quantities over the whole batch.
         let n = batch.len();
@@ -459,137 +976,43 @@ impl Learner {
             .sum::<f64>()
             / n as f64)
             .sqrt();
-        let sgmra_scale = 1.0 / (mean_steps * (std_r + 1e-3));
-        let returns_t = Tensor::from_slice(&task_returns)
-            .view([n as i64, 1])
-            .to_device(self.device);
-        let weights_t = Tensor::from_slice(&weights).to_device(self.device);
         let tail_weights = if self.config.outer.uses_tail_weights() {
             Some(tail_sample_weights(&task_returns, &weights, alpha)?)
         } else {
             None
         };
-
+        let off_policy = off_policy_stats(self, batch, &targets);
         let mut stats = UpdateStats {
             meta_rollouts: n,
             agent_steps,
             alpha,
             mean_return: mean_r,
+            policy_lag_mean: off_policy.lag_mean,
+            policy_lag_max: off_policy.lag_max,
+            lagged_share: off_policy.lagged_share,
+            is_weight_mean: off_policy.weight_mean,
+            is_weight_max: off_policy.weight_max,
+            is_weight_truncated_share: off_policy.weight_truncated_share,
             ..Default::default()
         };
-        let mut count = 0.0;
-        for _ in 0..self.config.epochs {
-            chunk_ids.shuffle(&mut self.rng);
-            for mb in chunk_ids.chunks(self.config.minibatch_chunks) {
-                let t = self.chunk_tensors(batch, mb, &gae_out, max_len);
-                let (l, b) = (max_len as i64, mb.len() as i64);
-                // Unroll with the worker's rule: non-acting slots keep their state.
-                let mut h = t.h0.shallow_clone();
-                let (mut logits, mut values, mut vcomm, mut vnocomm, mut gates) =
-                    (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-                for s in 0..l {
-                    let out = self.net.forward_step(&t.inputs.step(s), &h)?;
-                    let act = t.active.select(0, s).unsqueeze(-1);
-                    h = &act * &out.h_next + (1.0 - &act) * &h;
-                    logits.push(out.logits);
-                    values.push(out.value);
-                    vcomm.push(out.value_comm);
-                    vnocomm.push(out.value_nocomm);
-                    gates.push(out.gate_prob);
-                }
-                let a = self.net.config().n_actions as i64;
-                let logits = Tensor::stack(&logits, 0).view([-1, a]);
-                let values = Tensor::stack(&values, 0).view([-1]);
-                let mask = t.active.view([-1]);
-                let (lp, ent) = log_prob_and_entropy(&logits, &t.action.view([-1]))?;
-                let sample_weight = tail_weights.as_ref().map(|w| {
-                    let per_chunk: Vec<f32> = mb.iter().map(|&(mi, _)| w[mi]).collect();
-                    Tensor::from_slice(&per_chunk)
-                        .view([1, b, 1])
-                        .expand([l, b, v_n as i64], false)
-                        .contiguous()
-                        .view([-1])
-                        .to_device(self.device)
-                });
-                let inner = inner_loss(
-                    &self.config.inner,
-                    &lp,
-                    &t.behaviour_log_prob.view([-1]),
-                    &t.advantage.view([-1]),
-                    &values,
-                    &t.behaviour_value.view([-1]),
-                    &t.returns.view([-1]),
-                    &ent,
-                    &mask,
-                    sample_weight.as_ref(),
-                )?;
-                let sgmra = if self.config.outer.uses_sgmra() {
-                    // Σ over the minibatch's steps of each meta-rollout's log-probs → [N, 1].
-                    let per_chunk = (lp.view([l, b, v_n as i64]) * &t.active).sum_dim_intlist(
-                        [0i64, 2].as_slice(),
-                        false,
-                        Kind::Float,
-                    );
-                    let sums = Tensor::zeros([n as i64], (Kind::Float, self.device)).index_add(
-                        0,
-                        &t.meta_index,
-                        &per_chunk,
-                    );
-                    let out = sgmra_surrogate(
-                        &returns_t,
-                        &weights_t,
-                        &(sums.view([n as i64, 1]) * sgmra_scale),
-                        alpha,
-                        self.config.baseline,
-                    )?;
-                    stats.quantile = out.quantile;
-                    stats.cvar = out.cvar_estimate;
-                    Some(out.loss)
-                } else {
-                    None
-                };
-                let gate_loss = gate_classifier_loss(
-                    &Tensor::stack(&gates, 0).view([-1]),
-                    &Tensor::stack(&vcomm, 0).view([-1]),
-                    &Tensor::stack(&vnocomm, 0).view([-1]),
-                    &mask,
-                );
-                let total = self.config.outer.combine(&inner.total, sgmra.as_ref())? + &gate_loss;
-                self.adam.zero_grad();
-                total.backward();
-                stats.grad_norm += self.adam.clip_grad_norm(self.config.max_grad_norm);
-                self.adam.step();
-                stats.policy_loss += inner.policy.double_value(&[]);
-                stats.value_loss += inner.value.double_value(&[]);
-                stats.entropy += inner.entropy.double_value(&[]);
-                stats.approx_kl += inner.approx_kl;
-                stats.clip_fraction += inner.clip_fraction;
-                stats.gate_loss += gate_loss.double_value(&[]);
-                stats.sgmra_loss += sgmra.map(|s| s.double_value(&[])).unwrap_or(0.0);
-                count += 1.0;
-            }
-        }
-        for x in [
-            &mut stats.policy_loss,
-            &mut stats.value_loss,
-            &mut stats.entropy,
-            &mut stats.approx_kl,
-            &mut stats.clip_fraction,
-            &mut stats.gate_loss,
-            &mut stats.sgmra_loss,
-            &mut stats.grad_norm,
-        ] {
-            *x /= count;
-        }
         if !self.config.outer.uses_sgmra() {
             let tail = crate::objectives::cvar_tail(&task_returns, &weights, alpha)?;
             stats.quantile = tail.quantile;
             stats.cvar = tail.cvar_estimate;
         }
-        self.policy_version += 1;
-        self.updates += 1;
-        stats.policy_version = self.policy_version;
-        Ok(stats)
+        Ok(Prepared {
+            targets,
+            chunk_ids,
+            max_len,
+            alpha,
+            sgmra_scale: 1.0 / (mean_steps * (std_r + 1e-3)),
+            returns: Tensor::from_slice(&task_returns)
+                .view([n as i64, 1])
+                .to_device(self.device),
+            weights: Tensor::from_slice(&weights).to_device(self.device),
+            tail_weights,
+            stats,
+        })
     }
 
     /// Writes weights, optimiser moments and counters to `dir/learner.ot` (+ `learner.json`).
@@ -646,5 +1069,438 @@ impl Learner {
         self.updates = field("updates")?;
         self.adam.step = field("adam_step")? as i64;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests_support {
+    use super::{MetaRollout, ModelConfig};
+    use rand::Rng;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use sacmrl_rollout::TrajectoryChunk;
+
+    pub const OBS_DIM: usize = 6;
+    pub const HIDDEN: usize = 7;
+    /// Slot 3 is an absent vessel: it never acts and nobody hears it.
+    pub const V: usize = 4;
+
+    pub fn model() -> ModelConfig {
+        ModelConfig {
+            obs_dim: OBS_DIM,
+            n_actions: 5,
+            encoder_hidden: 8,
+            thought_dim: 8,
+            gru_hidden: HIDDEN,
+            attention_dim: 4,
+        }
+    }
+
+    /// A chunk whose slot 0 acts with a gap in the middle (it keeps its state there), slot 1
+    /// acts in the second half only and slot 2 never acts (a scripted vessel), with random
+    /// inputs, communication and behaviour values.
+    pub fn chunk(
+        rng: &mut ChaCha8Rng,
+        task_id: u64,
+        index: u32,
+        steps: usize,
+        version: u64,
+    ) -> TrajectoryChunk {
+        let sv = steps * V;
+        let mut active = vec![0.0f32; sv];
+        for t in 0..steps {
+            active[t * V] = if (steps / 3..steps / 3 + 3).contains(&t) {
+                0.0
+            } else {
+                1.0
+            };
+            active[t * V + 1] = if t >= steps / 2 { 1.0 } else { 0.0 };
+        }
+        let mut uniform = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+            (0..n).map(|_| rng.random_range(lo..hi)).collect()
+        };
+        let obs = uniform(sv * OBS_DIM, -1.0, 1.0);
+        let h0 = uniform(V * HIDDEN, -0.5, 0.5);
+        let prev_reward = uniform(sv, -1.0, 1.0);
+        let comm_mask: Vec<f32> = (0..sv * V)
+            .map(|k| {
+                let (i, j) = (k / V % V, k % V);
+                if i == j || i == 3 || j == 3 {
+                    0.0
+                } else if (k / (V * V) + i + j).is_multiple_of(2) {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let behaviour_value = uniform(sv, -1.0, 1.0);
+        let reward = uniform(sv, -1.0, 1.0);
+        let behaviour_log_prob = uniform(sv, -2.0, -1.0);
+        let action: Vec<i64> = (0..sv).map(|k| (k * 7 % 5) as i64).collect();
+        let prev_action: Vec<i64> = (0..sv).map(|k| (k * 3 % 6) as i64 - 1).collect();
+        let done: Vec<f32> = (0..sv)
+            .map(|k| if k == sv / 2 * V / V { 1.0 } else { 0.0 })
+            .collect();
+        let prev_done: Vec<f32> = (0..sv)
+            .map(|k| if k == V * 2 { 1.0 } else { 0.0 })
+            .collect();
+        TrajectoryChunk {
+            task_id,
+            chunk_index: index,
+            policy_version: version,
+            steps,
+            n_vessels: V,
+            obs_dim: OBS_DIM,
+            hidden: HIDDEN,
+            h0,
+            obs,
+            prev_action,
+            prev_reward,
+            prev_done,
+            comm_mask,
+            active,
+            action,
+            behaviour_log_prob,
+            behaviour_value,
+            reward,
+            done,
+        }
+    }
+
+    /// Four meta-rollouts of two chunks each, the last chunk shorter (padding in a minibatch).
+    pub fn batch(version: u64) -> Vec<MetaRollout> {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        (0..4u64)
+            .map(|task_id| {
+                let chunks = vec![
+                    chunk(&mut rng, task_id, 0, 12, version),
+                    chunk(&mut rng, task_id, 1, 7 + task_id as usize, version),
+                ];
+                let agent_steps = chunks
+                    .iter()
+                    .flat_map(|c| &c.active)
+                    .filter(|&&a| a > 0.5)
+                    .count() as u64;
+                MetaRollout {
+                    task_id,
+                    importance_weight: 1.0 + 0.25 * task_id as f64,
+                    z: vec![0.5],
+                    from_nominal: false,
+                    meta_return: -(task_id as f64) * 3.0 + 1.0,
+                    episodes: Vec::new(),
+                    chunks,
+                    agent_steps,
+                    vessel_steps: agent_steps,
+                    newest_policy_version: version,
+                }
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tests_support::*;
+    use super::*;
+
+    fn learner(outer: &str) -> Learner {
+        let config: LearnerConfig =
+            toml::from_str(&format!("minibatch_chunks = 8\nouter = {outer}")).unwrap();
+        Learner::new(model(), config, 5).unwrap()
+    }
+
+    /// The loss as the learner computed it before the masked unroll: every slot of every
+    /// step through `forward_step`, non-acting slots keeping their state, losses masked.
+    fn dense_loss(
+        learner: &Learner,
+        batch: &[MetaRollout],
+        mb: &Minibatch,
+        context: &BatchContext,
+    ) -> (Tensor, f64) {
+        let size = mb.inputs.obs.size();
+        let (l, b, v) = (size[0], size[1], size[2]);
+        let dense = (l * b * v) as usize;
+        let mut active = vec![0f32; dense];
+        let mut scatter = |values: &Tensor| {
+            let values = Vec::<f32>::try_from(values).unwrap();
+            let mut out = vec![0f32; dense];
+            for (e, &(bi, k)) in mb.entry_source.iter().enumerate() {
+                let (t, slot) = (k / V, k % V);
+                let index = (t * b as usize + bi) * V + slot;
+                out[index] = values[e];
+                active[index] = 1.0;
+            }
+            Tensor::from_slice(&out).view([l, b, v])
+        };
+        let log_prob = scatter(&mb.log_prob);
+        let value = scatter(&mb.value);
+        let advantage = scatter(&mb.advantage);
+        let returns = scatter(&mb.returns);
+        let weight = mb.sample_weight.as_ref().map(&mut scatter);
+        let action = {
+            let a = Vec::<i64>::try_from(&mb.action).unwrap();
+            let mut out = vec![0i64; dense];
+            for (e, &(bi, k)) in mb.entry_source.iter().enumerate() {
+                out[(k / V * b as usize + bi) * V + k % V] = a[e];
+            }
+            Tensor::from_slice(&out).view([l, b, v])
+        };
+        let active = Tensor::from_slice(&active).view([l, b, v]);
+        let mut h = mb.h0.shallow_clone();
+        let (mut logits, mut values, mut vcomm, mut vnocomm, mut gates) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for s in 0..l {
+            let out = learner.net.forward_step(&mb.inputs.step(s), &h).unwrap();
+            let act = active.select(0, s).unsqueeze(-1);
+            h = &act * &out.h_next + (1.0 - &act) * &h;
+            logits.push(out.logits);
+            values.push(out.value);
+            vcomm.push(out.value_comm);
+            vnocomm.push(out.value_nocomm);
+            gates.push(out.gate_prob);
+        }
+        let logits = Tensor::stack(&logits, 0).view([-1, 5]);
+        let mask = active.view([-1]);
+        let (lp, ent) = log_prob_and_entropy(&logits, &action.view([-1])).unwrap();
+        let inner = inner_loss(
+            &learner.config.inner,
+            &lp,
+            &log_prob.view([-1]),
+            &advantage.view([-1]),
+            &Tensor::stack(&values, 0).view([-1]),
+            &value.view([-1]),
+            &returns.view([-1]),
+            &ent,
+            &mask,
+            weight.map(|w| w.view([-1])).as_ref(),
+        )
+        .unwrap();
+        let meta_of_chunk: Vec<i64> = {
+            // The minibatch's chunks in order: recover each one's meta-rollout from the entries.
+            let mut meta = vec![0i64; b as usize];
+            let m = Vec::<i64>::try_from(&mb.meta_index).unwrap();
+            for (e, &(bi, _)) in mb.entry_source.iter().enumerate() {
+                meta[bi] = m[e];
+            }
+            meta
+        };
+        let per_chunk = (lp.view([l, b, v]) * &active).sum_dim_intlist(
+            [0i64, 2].as_slice(),
+            false,
+            Kind::Float,
+        );
+        let n = batch.len() as i64;
+        let sums = Tensor::zeros([n], (Kind::Float, Device::Cpu)).index_add(
+            0,
+            &Tensor::from_slice(&meta_of_chunk),
+            &per_chunk,
+        );
+        let sgmra = sgmra_surrogate(
+            context.returns,
+            context.weights,
+            &(sums.view([n, 1]) * context.sgmra_scale),
+            context.alpha,
+            learner.config.baseline,
+        )
+        .unwrap();
+        let gate = gate_classifier_loss(
+            &Tensor::stack(&gates, 0).view([-1]),
+            &Tensor::stack(&vcomm, 0).view([-1]),
+            &Tensor::stack(&vnocomm, 0).view([-1]),
+            &mask,
+        );
+        let sgmra = learner.config.outer.uses_sgmra().then_some(sgmra.loss);
+        let total = learner
+            .config
+            .outer
+            .combine(&inner.total, sgmra.as_ref())
+            .unwrap()
+            + &gate;
+        let policy = inner.policy.double_value(&[]);
+        (total, policy)
+    }
+
+    fn gradients(learner: &mut Learner, loss: &Tensor) -> Vec<Tensor> {
+        learner.adam.zero_grad();
+        loss.backward();
+        learner
+            .adam
+            .params
+            .iter()
+            .map(|(_, p, _)| p.grad().copy())
+            .collect()
+    }
+
+    /// The masked unroll skips padding, scripted and absent slots and hoists the work that does
+    /// not depend on the recurrent state: the loss and every gradient must equal the dense
+    /// step-by-step computation within float rounding.
+    #[test]
+    fn masked_unroll_equals_the_dense_loss_and_gradients() {
+        for (outer, version) in [
+            ("{ kind = \"sum\", sgmra_coef = 0.1 }", 0),
+            ("{ kind = \"tail_weighted_inner\" }", 0),
+            ("{ kind = \"sum\", sgmra_coef = 0.1 }", 1),
+        ] {
+            let mut learner = learner(outer);
+            learner.policy_version = 2; // version 1 data is lagged: the V-trace path
+            let batch = batch(if version == 1 { 1 } else { 2 });
+            let prepared = learner.prepare(&batch, 0.5).unwrap();
+            let context = BatchContext {
+                n_meta: batch.len(),
+                alpha: prepared.alpha,
+                sgmra_scale: prepared.sgmra_scale,
+                returns: &prepared.returns,
+                weights: &prepared.weights,
+                tail_weights: prepared.tail_weights.as_deref(),
+            };
+            let ids = &prepared.chunk_ids;
+            let layout = |compact| {
+                learner.minibatch(
+                    &batch,
+                    ids,
+                    Some(&prepared.targets),
+                    context.tail_weights,
+                    prepared.max_len,
+                    compact,
+                )
+            };
+            let (compact, full) = (layout(true), layout(false));
+            assert_eq!(
+                compact.inputs.obs.size()[2],
+                3,
+                "the absent slot is left out"
+            );
+            assert_eq!(full.inputs.obs.size()[2], V as i64);
+            assert!(compact.n_entries > 0 && compact.n_entries == full.n_entries);
+            let masked = learner.minibatch_loss(&compact, &context).unwrap();
+            let (dense, dense_policy) = dense_loss(&learner, &batch, &full, &context);
+            let (a, b) = (masked.total.double_value(&[]), dense.double_value(&[]));
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "{outer}: total {a} vs dense {b}"
+            );
+            assert!((masked.policy - dense_policy).abs() <= 1e-5 * (1.0 + dense_policy.abs()));
+            let masked_grads = gradients(&mut learner, &masked.total);
+            let dense_grads = gradients(&mut learner, &dense);
+            for ((name, _, _), (g, h)) in learner
+                .adam
+                .params
+                .iter()
+                .zip(masked_grads.iter().zip(&dense_grads))
+            {
+                let scale = h.abs().max().double_value(&[]).max(1e-3);
+                let diff = (g - h).abs().max().double_value(&[]);
+                assert!(
+                    diff <= 2e-5 * scale,
+                    "{outer}: gradient of {name} differs by {diff} (scale {scale})"
+                );
+            }
+        }
+    }
+
+    /// With every importance weight 1, V-trace is GAE exactly.
+    #[test]
+    fn on_policy_vtrace_equals_gae() {
+        let learner = learner("{ kind = \"sum\", sgmra_coef = 0.1 }");
+        let batch = batch(0);
+        let m = &batch[1];
+        let behaviour: Vec<(Vec<f32>, Vec<f32>)> = m
+            .chunks
+            .iter()
+            .map(|c| (c.behaviour_log_prob.clone(), c.behaviour_value.clone()))
+            .collect();
+        let plain = learner.targets(m, None).unwrap();
+        let corrected = learner.targets(m, Some(&behaviour)).unwrap();
+        for (p, c) in plain.iter().zip(&corrected) {
+            assert_eq!(p.advantage, c.advantage);
+            assert_eq!(p.returns, c.returns);
+            assert!(c.ratio.iter().all(|&w| w == 1.0));
+        }
+    }
+
+    /// Lagged data is re-evaluated by the current network: the ratio's denominator and the
+    /// values are the learner's, not the behaviour's, and the statistics say so.
+    #[test]
+    fn lagged_meta_rollouts_are_re_evaluated() {
+        let mut learner = learner("{ kind = \"sum\", sgmra_coef = 0.1 }");
+        learner.policy_version = 3;
+        let batch = batch(1);
+        let prepared = learner.prepare(&batch, 0.1).unwrap();
+        let target = &prepared.targets[0][0];
+        let chunk = &batch[0].chunks[0];
+        let k = 0; // slot 0 acts at step 0
+        assert!(chunk.active[k] > 0.5);
+        assert_ne!(target.ratio[k], 1.0);
+        assert_ne!(target.value[k], chunk.behaviour_value[k]);
+        assert_eq!(prepared.stats.policy_lag_max, 2);
+        assert_eq!(prepared.stats.lagged_share, 1.0);
+        assert!(prepared.stats.is_weight_mean > 0.0);
+
+        // No correction: the behaviour's numbers, as before V-trace.
+        let mut plain: Learner = {
+            let config: LearnerConfig =
+                toml::from_str("minibatch_chunks = 8\noff_policy = \"none\"").unwrap();
+            Learner::new(model(), config, 5).unwrap()
+        };
+        plain.policy_version = 3;
+        let prepared = plain.prepare(&batch, 0.1).unwrap();
+        assert_eq!(prepared.targets[0][0].ratio[k], 1.0);
+        assert_eq!(prepared.targets[0][0].value[k], chunk.behaviour_value[k]);
+        // And an update runs on both.
+        learner.update(&batch, 0.1).unwrap();
+        plain.update(&batch, 0.1).unwrap();
+    }
+}
+
+/// The learner on a GPU: the whole update on the device, with the same result as on the CPU
+/// within float tolerance. Skipped, saying so, where no CUDA device is present.
+#[cfg(test)]
+mod cuda_tests {
+    use super::tests_support::*;
+    use super::*;
+
+    #[test]
+    fn update_on_cuda_matches_the_cpu() {
+        if !tch::Cuda::is_available() {
+            eprintln!("skipped: no CUDA device (tch::Cuda::is_available() is false)");
+            return;
+        }
+        let make = |device: &str| {
+            let config: LearnerConfig = toml::from_str(&format!(
+                "minibatch_chunks = 8\nepochs = 1\ndevice = \"{device}\""
+            ))
+            .unwrap();
+            Learner::new(model(), config, 5).unwrap()
+        };
+        let mut cpu = make("cpu");
+        let mut gpu = make("cuda");
+        assert!(gpu.device().is_cuda());
+        gpu.net.load_weights(&cpu.weights().unwrap()).unwrap();
+        let batch = batch(0);
+        let a = cpu.update(&batch, 0.5).unwrap();
+        let b = gpu.update(&batch, 0.5).unwrap();
+        for (name, x, y) in [
+            ("policy_loss", a.policy_loss, b.policy_loss),
+            ("value_loss", a.value_loss, b.value_loss),
+            ("entropy", a.entropy, b.entropy),
+            ("gate_loss", a.gate_loss, b.gate_loss),
+        ] {
+            assert!(
+                (x - y).abs() <= 1e-4 * (1.0 + x.abs()),
+                "{name}: cpu {x} vs cuda {y}"
+            );
+        }
+        let (wa, wb) = (cpu.weights().unwrap(), gpu.weights().unwrap());
+        for (name, ta) in &wa.tensors {
+            let tb = &wb.tensors[name];
+            let worst = ta
+                .data
+                .iter()
+                .zip(&tb.data)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "{name} differs by {worst} after one update");
+        }
     }
 }

@@ -403,30 +403,8 @@ impl PolicyNet {
         let comm_mask = inputs.comm_mask.to_device(device);
         let h = h.to_device(device);
 
-        // -1 matches no class, which gives the all-zero one-hot.
-        let classes = Tensor::arange(self.config.n_actions as i64, (Kind::Int64, device));
-        let one_hot = prev_action
-            .unsqueeze(-1)
-            .eq_tensor(&classes)
-            .to_kind(Kind::Float); // [B, V, A]
-        let encoder_input = Tensor::cat(
-            &[
-                obs,
-                one_hot,
-                prev_reward.unsqueeze(-1),
-                prev_done.unsqueeze(-1),
-            ],
-            -1,
-        ); // [B, V, obs_dim + A + 2]
-        let thought = encoder_input
-            .apply(&self.encoder_fc1)
-            .tanh()
-            .apply(&self.encoder_fc2)
-            .tanh(); // [B, V, T]
-
-        // The gate is a classifier on the thought; detaching keeps its loss out of the encoder.
-        let gate_prob = thought.detach().apply(&self.gate).squeeze_dim(-1).sigmoid(); // [B, V]
-        let gate_on = gate_prob.gt(0.5).to_kind(Kind::Float).detach(); // [B, V]
+        let thought = self.thought(&obs, &prev_action, &prev_reward, &prev_done); // [B, V, T]
+        let (gate_prob, gate_on) = self.gate(&thought); // [B, V] each
 
         let context = self.attention_context(&thought, &comm_mask); // [B, V, T]
         let integrated = &thought + gate_on.unsqueeze(-1) * &context; // [B, V, T]
@@ -507,6 +485,191 @@ impl PolicyNet {
         })
     }
 
+    /// The learner's unroll of S steps, computing only what its losses read: the recurrence
+    /// runs on the `plan`'s rows (slots that act at least once in their chunk), and the heads
+    /// and gate labels only at its acting entries. Equal, within float rounding, to
+    /// [`PolicyNet::forward_sequence`] with the worker's hold rule (a slot that does not act
+    /// keeps its state) read at the acting entries; `tests` in `learner.rs` hold the two to
+    /// that, loss and gradients.
+    ///
+    /// What does not depend on the recurrent state is computed once for the whole chunk
+    /// batch: the encoder, the gate and the attention context (over every slot, so a
+    /// neighbour's thought reaches an acting vessel as before). The recurrence is libtorch's
+    /// fused multi-step GRU over each pass of active runs (see [`ActingPlan`]); the gate labels
+    /// (`value_comm`, `value_nocomm`) are one batched GRU-cell evaluation after it, from the
+    /// recorded states before each acting step.
+    pub fn forward_acting(
+        &self,
+        inputs: &SequenceInputs,
+        h0: &Tensor,
+        plan: &ActingPlan,
+    ) -> Result<ActingOutput, ModelError> {
+        let size = inputs.obs.size();
+        if size.len() != 4 || size[3] != self.config.obs_dim as i64 {
+            return Err(ModelError::InputShape {
+                input: "obs",
+                expected: format!("[S, B, V, {}]", self.config.obs_dim),
+                found: size,
+            });
+        }
+        let (n_steps, n_envs, n_vessels) = (size[0], size[1], size[2]);
+        let (thought_dim, hidden) = (
+            self.config.thought_dim as i64,
+            self.config.gru_hidden as i64,
+        );
+        let n_slots = n_envs * n_vessels;
+        let n_rows = plan.rows.size()[0];
+        let expected = [
+            ("h0", h0.size(), vec![n_envs, n_vessels, hidden]),
+            (
+                "comm_mask",
+                inputs.comm_mask.size(),
+                vec![n_steps, n_envs, n_vessels, n_vessels],
+            ),
+            (
+                "plan.row_active",
+                plan.row_active.size(),
+                vec![n_steps, n_rows],
+            ),
+        ];
+        for (input, found, expected) in expected {
+            if found != expected {
+                return Err(ModelError::InputShape {
+                    input,
+                    expected: format!("{expected:?}"),
+                    found,
+                });
+            }
+        }
+        let device = self.device;
+        let thought = self.thought(
+            &inputs.obs.to_device(device),
+            &inputs.prev_action.to_device(device),
+            &inputs.prev_reward.to_device(device),
+            &inputs.prev_done.to_device(device),
+        ); // [S, B, V, T]
+        let (gate_prob, gate_on) = self.gate(&thought); // [S, B, V]
+        let rows = plan.rows.to_device(device);
+        let entries = plan.entries.to_device(device);
+        let on_rows = |x: &Tensor, last: i64| {
+            x.reshape([n_steps, n_slots, last]).index_select(1, &rows) // [S, R, last]
+        };
+        let at_entries = |x: &Tensor, last: i64| {
+            x.reshape([n_steps * n_rows, last])
+                .index_select(0, &entries) // [N, last]
+        };
+        let thought_rows = on_rows(&thought, thought_dim);
+        let context_rows =
+            self.attention_context_on_rows(&thought, &inputs.comm_mask.to_device(device), &rows); // [S, R, T]
+        let gate_on_rows = on_rows(&gate_on, 1);
+        let integrated = &thought_rows + gate_on_rows * &context_rows; // [S, R, T]
+        let h0_rows = h0
+            .to_device(device)
+            .reshape([n_slots, hidden])
+            .index_select(0, &rows); // [R, H]
+
+        let (h_acting, h_prev) = self.recur_runs(&integrated, &h0_rows, plan); // [N, H] each
+        let logits = h_acting.apply(&self.policy_head);
+        let value = h_acting.apply(&self.value_head).squeeze_dim(-1);
+        let gate_prob = at_entries(&on_rows(&gate_prob, 1), 1).squeeze_dim(-1);
+
+        let (value_comm, value_nocomm) = tch::no_grad(|| {
+            let hidden_gates = h_prev.linear(&self.gru_weight_hh, Some(&self.gru_bias_hh));
+            let label_value = |x: &Tensor| {
+                let gates =
+                    at_entries(x, thought_dim).linear(&self.gru_weight_ih, Some(&self.gru_bias_ih));
+                gru_from_gates(&gates, &hidden_gates, &h_prev, hidden)
+                    .apply(&self.value_head)
+                    .squeeze_dim(-1)
+            };
+            (
+                label_value(&(&thought_rows + &context_rows)),
+                label_value(&thought_rows),
+            )
+        });
+        Ok(ActingOutput {
+            logits,
+            value,
+            value_comm,
+            value_nocomm,
+            gate_prob,
+        })
+    }
+
+    /// The recurrence as libtorch's fused multi-step GRU, one call per pass of the plan's
+    /// active runs (see [`ActingPlan`]): a run starts from the state its row held when the run
+    /// began, so the hold rule is exact. `x` `[S, R, T]`, `h0` `[R, H]` → the state after
+    /// each acting entry and the state before it (detached), `[N, H]` each.
+    fn recur_runs(&self, x: &Tensor, h0: &Tensor, plan: &ActingPlan) -> (Tensor, Tensor) {
+        let device = self.device;
+        let hidden = self.config.gru_hidden as i64;
+        let x = x.reshape([-1, self.config.thought_dim as i64]); // [S·R, T]
+        let params = [
+            &self.gru_weight_ih,
+            &self.gru_weight_hh,
+            &self.gru_bias_ih,
+            &self.gru_bias_hh,
+        ];
+        let mut outputs: Vec<Tensor> = Vec::with_capacity(plan.passes.len());
+        let mut starts: Vec<Tensor> = Vec::with_capacity(plan.passes.len());
+        for pass in &plan.passes {
+            let h_index = pass.h0_index.to_device(device);
+            let hx = match outputs.last() {
+                None => h0.index_select(0, &h_index),
+                Some(previous) => previous.index_select(0, &h_index),
+            }; // [n, H]
+            let input = x
+                .index_select(0, &pass.input_index.to_device(device))
+                .view([pass.max_len, pass.n_runs, -1]);
+            let (output, _) =
+                input.gru(&hx.unsqueeze(0), &params, true, 1, 0.0, true, false, false);
+            outputs.push(output.view([-1, hidden])); // [M·n, H]
+            starts.push(hx);
+        }
+        let all = Tensor::cat(&outputs, 0);
+        let h_acting = all.index_select(0, &plan.entry_output.to_device(device));
+        let h_prev = Tensor::cat(&[all.detach(), Tensor::cat(&starts, 0).detach()], 0)
+            .index_select(0, &plan.entry_previous.to_device(device));
+        (h_acting, h_prev)
+    }
+
+    /// The encoder: `[.., obs_dim]` observations and the RL² inputs `[..]` → thoughts `[.., T]`.
+    fn thought(
+        &self,
+        obs: &Tensor,
+        prev_action: &Tensor,
+        prev_reward: &Tensor,
+        prev_done: &Tensor,
+    ) -> Tensor {
+        // -1 matches no class, which gives the all-zero one-hot.
+        let classes = Tensor::arange(self.config.n_actions as i64, (Kind::Int64, self.device));
+        let one_hot = prev_action
+            .unsqueeze(-1)
+            .eq_tensor(&classes)
+            .to_kind(Kind::Float); // [.., A]
+        Tensor::cat(
+            &[
+                obs.shallow_clone(),
+                one_hot,
+                prev_reward.unsqueeze(-1),
+                prev_done.unsqueeze(-1),
+            ],
+            -1,
+        ) // [.., obs_dim + A + 2]
+        .apply(&self.encoder_fc1)
+        .tanh()
+        .apply(&self.encoder_fc2)
+        .tanh()
+    }
+
+    /// The initiation gate on thoughts `[.., T]`: (probability, hard decision) `[..]` each.
+    /// The gate is a classifier on the thought; detaching keeps its loss out of the encoder.
+    fn gate(&self, thought: &Tensor) -> (Tensor, Tensor) {
+        let gate_prob = thought.detach().apply(&self.gate).squeeze_dim(-1).sigmoid();
+        let gate_on = gate_prob.gt(0.5).to_kind(Kind::Float).detach();
+        (gate_prob, gate_on)
+    }
+
     /// `c_i = Σ_j softmax_j(q_i·k_j / √attention_dim) v_j` over the allowed j; 0 for a vessel
     /// with no neighbour. `thought` `[B, V, T]`, `comm_mask` `[B, V, V]` → `[B, V, T]`.
     fn attention_context(&self, thought: &Tensor, comm_mask: &Tensor) -> Tensor {
@@ -521,6 +684,38 @@ impl PolicyNet {
             .softmax(-1, Kind::Float)
             * allowed.to_kind(Kind::Float); // [B, V, V]
         weights.matmul(&message)
+    }
+
+    /// [`PolicyNet::attention_context`] for the `rows` (`b·V + v`) only: `thought`
+    /// `[S, B, V, T]`, `comm_mask` `[S, B, V, V]` → `[S, R, T]`. With a handful of vessels
+    /// the products are elementwise multiplies and sums (libtorch's batched matmul of 2×2 to
+    /// 4×4 matrices is a slow generic loop), and only the rows that act ask.
+    fn attention_context_on_rows(
+        &self,
+        thought: &Tensor,
+        comm_mask: &Tensor,
+        rows: &Tensor,
+    ) -> Tensor {
+        let size = thought.size();
+        let (n_steps, n_envs, n_vessels) = (size[0], size[1], size[2]);
+        let query = thought
+            .apply(&self.query)
+            .reshape([n_steps, n_envs * n_vessels, -1])
+            .index_select(1, rows); // [S, R, att]
+        let env_of_row = rows.floor_divide_scalar(n_vessels); // [R]
+        let key = thought.apply(&self.key).index_select(1, &env_of_row); // [S, R, V, att]
+        let message = thought.apply(&self.value).index_select(1, &env_of_row); // [S, R, V, T]
+        let allowed = comm_mask
+            .reshape([n_steps, n_envs * n_vessels, n_vessels])
+            .index_select(1, rows)
+            .gt(0.5); // [S, R, V]
+        let scores = (query.unsqueeze(2) * key).sum_dim_intlist(-1, false, Kind::Float)
+            / (self.config.attention_dim as f64).sqrt(); // [S, R, V]
+        let weights = scores
+            .masked_fill(&allowed.logical_not(), MASKED_SCORE)
+            .softmax(-1, Kind::Float)
+            * allowed.to_kind(Kind::Float); // [S, R, V]
+        (weights.unsqueeze(-1) * message).sum_dim_intlist(2, false, Kind::Float) // [S, R, T]
     }
 
     /// PyTorch's GRU cell (gates r, z, n; `b_hn` inside the reset product) on every slot:
@@ -604,6 +799,171 @@ impl PolicyNet {
         }
         Ok((n_envs, n_vessels))
     }
+}
+
+/// Which rows and entries of an `[S, B, V]` chunk batch the learner's losses read (see
+/// [`PolicyNet::forward_acting`]), and how the recurrence runs over them.
+///
+/// Each row's acting steps fall into runs (maximal stretches of consecutive acting steps);
+/// between runs the row holds its state. Pass p runs the p-th run of every row that has one,
+/// all rows at once, from the state the row's previous run ended in (or `h0`): K = 1
+/// meta-rollouts need one pass, a vessel that waits for the next episode of its meta-rollout
+/// adds one.
+#[derive(Debug)]
+pub struct ActingPlan {
+    /// `[R]` i64: the slots `b·V + v` that act at least once in the chunk, ascending.
+    pub rows: Tensor,
+    /// `[S, R]` bool: row r acts at step t (where it does not, it keeps its state).
+    pub row_active: Tensor,
+    /// `[N]` i64: the acting entries `t·R + r`, ascending: the order of every output.
+    pub entries: Tensor,
+    passes: Vec<RunPass>,
+    /// `[N]`: each entry's place in the passes' concatenated outputs.
+    entry_output: Tensor,
+    /// `[N]`: the place of the state before each entry in (outputs, pass start states).
+    entry_previous: Tensor,
+}
+
+/// One pass of the fused recurrence over `n_runs` runs padded to `max_len` steps.
+#[derive(Debug)]
+struct RunPass {
+    n_runs: i64,
+    max_len: i64,
+    /// `[max_len · n_runs]`: the `t·R + r` input of step τ of each run (its last step
+    /// repeated past its end; those outputs are never read).
+    input_index: Tensor,
+    /// `[n_runs]`: where each run's start state is: the row of `h0` (first pass) or the
+    /// previous pass's output at the end of the row's previous run.
+    h0_index: Tensor,
+}
+
+impl ActingPlan {
+    /// The plan of `rows` (`b·V + v`, ascending) over `n_steps` steps, with `row_active`
+    /// `[S, R]` row-major.
+    pub fn new(n_steps: usize, rows: &[i64], row_active: &[bool]) -> Self {
+        let n_rows = rows.len();
+        assert_eq!(row_active.len(), n_steps * n_rows, "row_active is [S, R]");
+        // Runs per row: (start, len).
+        let mut runs: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n_rows];
+        for (r, row_runs) in runs.iter_mut().enumerate() {
+            let mut t = 0;
+            while t < n_steps {
+                if row_active[t * n_rows + r] {
+                    let start = t;
+                    while t < n_steps && row_active[t * n_rows + r] {
+                        t += 1;
+                    }
+                    row_runs.push((start, t - start));
+                } else {
+                    t += 1;
+                }
+            }
+        }
+        let n_passes = runs.iter().map(Vec::len).max().unwrap_or(0);
+        // (pass, index of the run in its pass) of every row's runs.
+        let mut place: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n_rows];
+        let mut passes = Vec::with_capacity(n_passes);
+        let mut offsets = Vec::with_capacity(n_passes); // start of each pass's outputs
+        let mut start_offsets = Vec::with_capacity(n_passes); // of its start states
+        let (mut output_len, mut starts_len) = (0usize, 0usize);
+        let mut shapes: Vec<(usize, usize)> = Vec::with_capacity(n_passes); // (n, M)
+        for p in 0..n_passes {
+            let members: Vec<usize> = (0..n_rows).filter(|&r| runs[r].len() > p).collect();
+            let n = members.len();
+            let max_len = members.iter().map(|&r| runs[r][p].1).max().unwrap_or(1);
+            let mut input_index = vec![0i64; max_len * n];
+            let mut h0_index = vec![0i64; n];
+            for (s, &r) in members.iter().enumerate() {
+                let (start, len) = runs[r][p];
+                for tau in 0..max_len {
+                    input_index[tau * n + s] = ((start + tau.min(len - 1)) * n_rows + r) as i64;
+                }
+                h0_index[s] = if p == 0 {
+                    r as i64
+                } else {
+                    let (_, previous) = place[r][p - 1];
+                    let (previous_n, _) = shapes[p - 1];
+                    let previous_len = runs[r][p - 1].1;
+                    ((previous_len - 1) * previous_n + previous) as i64
+                };
+                place[r].push((p, s));
+            }
+            passes.push(RunPass {
+                n_runs: n as i64,
+                max_len: max_len as i64,
+                input_index: Tensor::from_slice(&input_index),
+                h0_index: Tensor::from_slice(&h0_index),
+            });
+            offsets.push(output_len);
+            start_offsets.push(starts_len);
+            output_len += max_len * n;
+            starts_len += n;
+            shapes.push((n, max_len));
+        }
+        let mut entries = Vec::new();
+        let mut entry_output = Vec::new();
+        let mut entry_previous = Vec::new();
+        let mut run_of = vec![0usize; n_rows]; // the run each row is in or next enters
+        for t in 0..n_steps {
+            for r in 0..n_rows {
+                if !row_active[t * n_rows + r] {
+                    continue;
+                }
+                while runs[r][run_of[r]].0 + runs[r][run_of[r]].1 <= t {
+                    run_of[r] += 1;
+                }
+                let k = run_of[r];
+                let (p, s) = place[r][k];
+                let (n, _) = shapes[p];
+                let tau = t - runs[r][k].0;
+                entries.push((t * n_rows + r) as i64);
+                entry_output.push((offsets[p] + tau * n + s) as i64);
+                entry_previous.push(if tau == 0 {
+                    (output_len + start_offsets[p] + s) as i64
+                } else {
+                    (offsets[p] + (tau - 1) * n + s) as i64
+                });
+            }
+        }
+        Self {
+            rows: Tensor::from_slice(rows),
+            row_active: Tensor::from_slice(row_active).view([n_steps as i64, n_rows as i64]),
+            entries: Tensor::from_slice(&entries),
+            passes,
+            entry_output: Tensor::from_slice(&entry_output),
+            entry_previous: Tensor::from_slice(&entry_previous),
+        }
+    }
+
+    /// Number of acting entries N.
+    pub fn n_entries(&self) -> usize {
+        self.entries.size()[0] as usize
+    }
+}
+
+/// [`PolicyNet::forward_acting`]'s outputs, one per acting entry (`[N, A]` or `[N]`), with
+/// [`StepOutput`]'s meanings.
+#[derive(Debug)]
+pub struct ActingOutput {
+    pub logits: Tensor,
+    pub value: Tensor,
+    pub value_comm: Tensor,
+    pub value_nocomm: Tensor,
+    pub gate_prob: Tensor,
+}
+
+/// PyTorch's GRU cell from its precomputed gate pre-activations: `input_gates` = `W_ih·x +
+/// b_ih` and `hidden_gates` = `W_hh·h + b_hh` (`[.., 3H]`, gates r, z, n), `h` `[.., H]`. The
+/// same operations, in the same order, as ATen's `gru_cell`.
+fn gru_from_gates(input_gates: &Tensor, hidden_gates: &Tensor, h: &Tensor, hidden: i64) -> Tensor {
+    let rz =
+        (input_gates.narrow(-1, 0, 2 * hidden) + hidden_gates.narrow(-1, 0, 2 * hidden)).sigmoid();
+    let reset = rz.narrow(-1, 0, hidden);
+    let update = rz.narrow(-1, hidden, hidden);
+    let new = (input_gates.narrow(-1, 2 * hidden, hidden)
+        + hidden_gates.narrow(-1, 2 * hidden, hidden) * reset)
+        .tanh();
+    (h - &new) * update + new
 }
 
 fn is_gate(name: &str) -> bool {

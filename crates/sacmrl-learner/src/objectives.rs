@@ -244,6 +244,81 @@ pub fn gae_batched(
     Ok((advantages, returns))
 }
 
+/// Off-policy targets for one sequence of `S` steps collected by a behaviour policy μ and
+/// evaluated under the learner's current (proximal) policy π and critic V: V-trace value
+/// targets (Espeholt et al. 2018) and the matching λ-advantages.
+///
+/// `weights[t]` = π(a_t|s_t)/μ(a_t|s_t) (untruncated), `values[t]` = V(s_t) of the current
+/// critic, `dones` and the bootstrap as in [`gae`] (nothing bootstraps across an episode end).
+/// With `ρ_t = min(ρ̄, w_t)`, `c_t = min(c̄, w_t)`, `δ_t = r_t + γ V_{t+1}(1 − d_t) − V_t`:
+///
+/// ```text
+/// D_t  = ρ_t δ_t + γλ (1 − d_t) c_t D_{t+1}      value target  v_t = V_t + D_t
+/// Â_t  = δ_t + γλ (1 − d_t) D_{t+1}              advantage of a_t under π
+/// ```
+///
+/// `Â_t` estimates `Q^π(s_t, a_t) − V^π(s_t)` from `r_t + γ v_{t+1}` with GAE's λ weighting;
+/// the action's own importance weight is the loss's (PPO's ratio against μ), not here.
+/// With every `w_t = 1` (data of the current policy) both are exactly [`gae`]'s. Returns
+/// `(advantages, value_targets)`.
+#[allow(clippy::too_many_arguments)]
+pub fn vtrace_gae(
+    rewards: &[f32],
+    values: &[f32],
+    bootstrap_value: f32,
+    dones: &[bool],
+    weights: &[f32],
+    gamma: f32,
+    lambda: f32,
+    truncation: VtraceTruncation,
+) -> Result<(Vec<f32>, Vec<f32>), ObjectiveError> {
+    check_unit_interval("gamma", f64::from(gamma))?;
+    check_unit_interval("lambda", f64::from(lambda))?;
+    check_len("values", values.len(), rewards.len())?;
+    check_len("dones", dones.len(), rewards.len())?;
+    check_len("weights", weights.len(), rewards.len())?;
+    check_finite_f32("rewards", rewards)?;
+    check_finite_f32("values", values)?;
+    check_finite_f32("bootstrap_value", &[bootstrap_value])?;
+    check_finite_f32("weights", weights)?;
+    if weights.iter().any(|&w| w < 0.0) {
+        return Err(ObjectiveError::InvalidParameter {
+            name: "weights",
+            value: weights.iter().copied().fold(f32::INFINITY, f32::min).into(),
+            expected: "importance weights ≥ 0",
+        });
+    }
+    let (rho_bar, c_bar) = (truncation.rho_bar, truncation.c_bar);
+    let gamma = f64::from(gamma);
+    let gamma_lambda = gamma * f64::from(lambda);
+    let mut advantages = vec![0.0f32; rewards.len()];
+    let mut targets = vec![0.0f32; rewards.len()];
+    // Accumulate in f64, as gae does.
+    let mut next_value = f64::from(bootstrap_value);
+    let mut next_correction = 0.0f64; // D_{t+1}
+    for t in (0..rewards.len()).rev() {
+        let continues = if dones[t] { 0.0 } else { 1.0 };
+        let value = f64::from(values[t]);
+        let weight = f64::from(weights[t]);
+        let delta = f64::from(rewards[t]) + gamma * next_value * continues - value;
+        let trace = gamma_lambda * continues;
+        let advantage = delta + trace * next_correction;
+        let correction = weight.min(rho_bar) * delta + trace * weight.min(c_bar) * next_correction;
+        advantages[t] = advantage as f32;
+        targets[t] = (correction + value) as f32;
+        next_value = value;
+        next_correction = correction;
+    }
+    Ok((advantages, targets))
+}
+
+/// V-trace's truncation levels ρ̄ (a step's own weight) and c̄ (the trace), both > 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VtraceTruncation {
+    pub rho_bar: f64,
+    pub c_bar: f64,
+}
+
 // ---------------------------------------------------------------------------------------------
 // Inner-loop loss
 // ---------------------------------------------------------------------------------------------

@@ -84,6 +84,15 @@ pub struct LearnerMetrics {
     pub stale_dropped: IntCounter,
     /// Seconds spent in updates.
     pub update_seconds: prometheus::Counter,
+    /// Mean policy lag of the last update's batch (versions; V-trace corrects what lags).
+    pub update_policy_lag: prometheus::Gauge,
+    /// Share of the last update's meta-rollouts collected (partly) by an older version.
+    pub update_lagged_ratio: prometheus::Gauge,
+    /// Importance weights π/μ over the last update's acting steps.
+    pub importance_weight_mean: prometheus::Gauge,
+    pub importance_weight_max: prometheus::Gauge,
+    /// Share of the last update's acting steps whose importance weight V-trace truncated.
+    pub importance_weight_truncated_ratio: prometheus::Gauge,
 }
 
 impl LearnerMetrics {
@@ -111,6 +120,11 @@ impl LearnerMetrics {
         "sacmrl_workers_connected",
         "sacmrl_stale_dropped_total",
         "sacmrl_learner_update_seconds_total",
+        "sacmrl_update_policy_lag",
+        "sacmrl_update_lagged_ratio",
+        "sacmrl_importance_weight_mean",
+        "sacmrl_importance_weight_max",
+        "sacmrl_importance_weight_truncated_ratio",
     ];
 
     /// Registers the learner's metrics; the policy-lag buckets are 0, 1, …, `max_policy_lag`
@@ -236,6 +250,27 @@ impl LearnerMetrics {
                     "sacmrl_learner_update_seconds_total",
                     "Seconds spent in learner updates.",
                 ),
+            )?,
+            update_policy_lag: gauge(
+                "sacmrl_update_policy_lag",
+                "Mean policy lag (versions) of the meta-rollouts of the last update.",
+            )?,
+            update_lagged_ratio: gauge(
+                "sacmrl_update_lagged_ratio",
+                "Share of the last update's meta-rollouts collected by an older policy version.",
+            )?,
+            importance_weight_mean: gauge(
+                "sacmrl_importance_weight_mean",
+                "Mean importance weight pi/mu over the last update's acting steps.",
+            )?,
+            importance_weight_max: gauge(
+                "sacmrl_importance_weight_max",
+                "Largest importance weight pi/mu among the last update's acting steps.",
+            )?,
+            importance_weight_truncated_ratio: gauge(
+                "sacmrl_importance_weight_truncated_ratio",
+                "Share of the last update's acting steps whose importance weight V-trace \
+                 truncated at rho-bar.",
             )?,
             registry: r,
         };

@@ -111,25 +111,53 @@ fn obstacle_circles(obstacles: &[sacmrl_sim::scenario::Obstacle]) -> Vec<Obstacl
         .collect()
 }
 
+/// One point of the training curves: a row of `training.csv`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurvePoint {
+    /// Episodes so far (the x axis).
+    pub episodes: f64,
+    pub mean_return: f64,
+    pub collision_rate: f64,
+    pub success_rate: f64,
+}
+
+impl From<&crate::Progress> for CurvePoint {
+    fn from(p: &crate::Progress) -> Self {
+        Self {
+            episodes: p.episodes as f64,
+            mean_return: p.mean_return,
+            collision_rate: p.collision_rate,
+            success_rate: p.success_rate,
+        }
+    }
+}
+
+/// The figure files [`training_curves`] writes into a run directory.
+pub const TRAINING_CURVE_FILES: [&str; 4] = [
+    "training.png",
+    "training.svg",
+    "collision_rate.png",
+    "collision_rate.svg",
+];
+
 /// Fig. 4-style curves of a run: `training.png/svg` (mean meta-rollout return per update with a
 /// moving average and ±1 std band) and `collision_rate.png/svg` (collision and success rates).
+/// Each file is drawn under a temporary name and renamed into place, so a reader never sees a
+/// half-written figure. Fewer than two points draw nothing.
 pub fn training_curves(
-    history: &[crate::Progress],
+    points: &[CurvePoint],
     out_dir: &std::path::Path,
 ) -> Result<(), crate::TrainError> {
     use sacmrl_render::{
         LineChart, Series, moving_average, moving_std_band, write_line_chart_png,
         write_line_chart_svg,
     };
-    if history.len() < 2 {
+    if points.len() < 2 {
         return Ok(());
     }
-    let window = (history.len() / 10).clamp(1, 50);
-    let returns: Vec<(f64, f64)> = history
-        .iter()
-        .map(|p| (p.episodes as f64, p.mean_return))
-        .collect();
-    let chart = LineChart {
+    let window = (points.len() / 10).clamp(1, 50);
+    let returns: Vec<(f64, f64)> = points.iter().map(|p| (p.episodes, p.mean_return)).collect();
+    let returns_chart = LineChart {
         title: "meta-training return".into(),
         x_label: "episodes".into(),
         y_label: "mean meta-rollout return".into(),
@@ -146,17 +174,15 @@ pub fn training_curves(
             },
         ],
     };
-    write_line_chart_png(&chart, &out_dir.join("training.png"), 1000, 600)?;
-    write_line_chart_svg(&chart, &out_dir.join("training.svg"), 1000, 600)?;
-    let collisions: Vec<(f64, f64)> = history
+    let collisions: Vec<(f64, f64)> = points
         .iter()
-        .map(|p| (p.episodes as f64, p.collision_rate))
+        .map(|p| (p.episodes, p.collision_rate))
         .collect();
-    let successes: Vec<(f64, f64)> = history
+    let successes: Vec<(f64, f64)> = points
         .iter()
-        .map(|p| (p.episodes as f64, p.success_rate))
+        .map(|p| (p.episodes, p.success_rate))
         .collect();
-    let chart = LineChart {
+    let rates_chart = LineChart {
         title: "collision and success rate".into(),
         x_label: "episodes".into(),
         y_label: "share of episodes".into(),
@@ -173,8 +199,22 @@ pub fn training_curves(
             },
         ],
     };
-    write_line_chart_png(&chart, &out_dir.join("collision_rate.png"), 1000, 600)?;
-    write_line_chart_svg(&chart, &out_dir.join("collision_rate.svg"), 1000, 600)?;
+    for (chart, stem) in [
+        (&returns_chart, "training"),
+        (&rates_chart, "collision_rate"),
+    ] {
+        for ext in ["png", "svg"] {
+            // The temporary name keeps the extension: the PNG encoder goes by it.
+            let tmp = out_dir.join(format!(".{stem}.tmp.{ext}"));
+            let dst = out_dir.join(format!("{stem}.{ext}"));
+            if ext == "png" {
+                write_line_chart_png(chart, &tmp, 1000, 600)?;
+            } else {
+                write_line_chart_svg(chart, &tmp, 1000, 600)?;
+            }
+            std::fs::rename(&tmp, &dst).map_err(|e| crate::checkpoint::io_err(&dst, e))?;
+        }
+    }
     Ok(())
 }
 

@@ -10,17 +10,24 @@
 //!   (results then vary slightly between runs); stale ones are dropped and counted.
 //! - The learner thread owns the tch model (tch tensors are not `Sync`); workers get versioned
 //!   weight snapshots through a shared slot.
+//! - One training loop: [`driver::drive`] (batches, staleness, update, progress, CSV, figures,
+//!   checkpoint cadence) serves this crate's in-process trainer and the learner service
+//!   alike, through small source/sink traits; [`checkpoint`] is the one definition of the run
+//!   directory, the checkpoint format and the resume rules.
 //!
-//! Non-goals: network transports, metrics endpoints (later issues).
+//! Non-goals: network transports and metrics endpoints (the services' business).
 
+pub mod checkpoint;
 pub mod config;
+pub mod driver;
 pub mod eval;
 pub mod figures;
 pub mod trainer;
 
 pub use config::{BuildLearner, TrainConfig};
+pub use driver::{Progress, ProgressSink};
 pub use eval::{EvalController, EvalReport, evaluate, generate_maps};
-pub use trainer::{Progress, ProgressSink, TrainOutcome, train};
+pub use trainer::{TrainOutcome, train};
 
 /// Errors of training and evaluation.
 #[derive(Debug, thiserror::Error)]
@@ -49,4 +56,7 @@ pub enum TrainError {
     Checkpoint { path: String, message: String },
     #[error("a rollout worker thread stopped: {0}")]
     Worker(String),
+    /// A [`driver::WeightsSink`] could not publish a policy version.
+    #[error("publishing the policy: {0}")]
+    Publish(String),
 }

@@ -20,8 +20,13 @@
 //! - Metrics (`/metrics`, Prometheus text format) are counted where the facts arise (the
 //!   admission gate, the training thread) in `Shared::metrics`; what is kept elsewhere (connected
 //!   workers, queue depth) is copied in at scrape time. GetStatus stays as it was.
+//! - The training thread runs the project's one update driver (`sacmrl_train::driver`, the
+//!   same loop as `sacmrl train --in-process`): the ingest queue is its source, the snapshot
+//!   publisher its sink. So `training.csv` (with the scheduler's CEM round), the curves and
+//!   `checkpoint/` are written as in process (`sacmrl_train::checkpoint`).
 //! - A restarted learner resumes from `out/checkpoint/` (weights, optimiser, counters); its
-//!   policy version may be lower than what workers last saw; they take what it publishes.
+//!   policy version may be lower than what workers last saw; they take what it publishes. On
+//!   SIGTERM it checkpoints the updates it has not saved yet.
 
 pub mod service;
 pub mod state;
@@ -50,7 +55,7 @@ pub struct LearnerCli {
     /// Training config (TOML; `base` followed).
     #[arg(long)]
     pub config: PathBuf,
-    /// Run directory: training.csv and checkpoint/ (resumed from when present).
+    /// Run directory: training.csv, the curves and checkpoint/ (resumed from when present).
     #[arg(long)]
     pub out: PathBuf,
     /// Address to listen on (port 0 picks a free port).
@@ -74,6 +79,11 @@ pub struct LearnerCli {
     /// Overrides run.updates.
     #[arg(long)]
     pub updates: Option<u64>,
+    /// Rollout-worker processes on this host. With `learner.torch_threads = 0` the learner
+    /// takes the cores less these for libtorch (the supervisor of `sacmrl train` passes its
+    /// worker count).
+    #[arg(long, default_value_t = 0)]
+    pub colocated_workers: usize,
     /// Write `{"role","addr","pid","metrics_addr"}` here once listening.
     #[arg(long)]
     pub ready_file: Option<PathBuf>,
@@ -107,11 +117,13 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     if let Some(u) = cli.updates {
         config.run.updates = u;
     }
-    std::fs::create_dir_all(&cli.out).with_context(|| format!("creating {}", cli.out.display()))?;
-    std::fs::write(
-        cli.out.join("config.resolved.toml"),
-        config.to_toml_string(),
-    )?;
+    // A restarted learner resumes its own directory (`checkpoint::Resume::IfPresent`).
+    sacmrl_train::checkpoint::prepare_run_dir(
+        &cli.out,
+        &config,
+        sacmrl_train::checkpoint::Resume::IfPresent,
+    )
+    .with_context(|| format!("preparing {}", cli.out.display()))?;
     let expect = expectations(&config)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -135,6 +147,7 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         c
     });
     let shm_for_train = shm_cfg.clone();
+    let colocated_workers = cli.colocated_workers;
     let trainer =
         std::thread::Builder::new()
             .name("train".into())
@@ -146,16 +159,22 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
                         return Err(e);
                     }
                 };
+                let threads = train_config.learner.threads_for(
+                    sacmrl_learner::learner::available_cores(),
+                    colocated_workers,
+                );
+                sacmrl_learner::learner::set_torch_threads(threads);
+                tracing::info!(threads, colocated_workers, "libtorch threads");
                 if let Some(dir) = &restored.resumed_from {
                     tracing::info!(
                         version = restored.learner.policy_version(),
-                        updates = restored.counters.updates,
+                        updates = restored.manifest.counters.updates,
                         "resumed from {}",
                         dir.display()
                     );
                 }
                 let weights = restored.learner.weights()?;
-                let c = &restored.counters;
+                let c = &restored.manifest.counters;
                 let _ = first_tx.send(Ok((
                     Snapshot::new(&weights, c.updates)?,
                     c.updates,

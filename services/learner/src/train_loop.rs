@@ -1,185 +1,223 @@
-//! The training thread: owns the tch learner, takes batches from the ingest queue, updates,
-//! publishes each new policy version (gRPC watchers and shared memory) and checkpoints.
+//! The training thread: owns the tch learner and runs the one update driver of the project
+//! (`sacmrl_train::driver::drive`, shared with `sacmrl train --in-process`) over this
+//! service's roles: the ingest queue as its meta-rollout source, the snapshot publisher (gRPC
+//! watchers and shared memory) as its weights sink, the scheduler's `GetState` for the CEM
+//! round of each `training.csv` row, and the status and metrics as its progress sink.
+//! Checkpoints, figures and resume rules are the driver's (`sacmrl_train::checkpoint`).
 
-use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tokio::sync::mpsc;
 
-use sacmrl_learner::learner::Learner;
+use sacmrl_infer::PolicyWeights;
+use sacmrl_proto::v1;
 use sacmrl_rollout::MetaRollout;
-use sacmrl_train::trainer::{
-    Counters, Progress, batch_progress, checkpoint_dir, csv_row, load_learner_checkpoint,
-    open_training_csv, write_checkpoint_with,
+use sacmrl_scheduler::SchedulerState;
+use sacmrl_train::checkpoint::{Manifest, Resume};
+use sacmrl_train::driver::{
+    DriverIo, MetaRolloutSource, Progress, ProgressSink, SchedulerLink, WeightsSink, drive,
 };
-use sacmrl_train::{BuildLearner as _, TrainConfig};
+use sacmrl_train::{TrainConfig, TrainError};
 
 use crate::state::{Ingested, Shared, Snapshot, TrainProgress};
 
-/// The learner and counters of a fresh or resumed run.
-pub struct Restored {
-    pub learner: Learner,
-    pub counters: Counters,
-    pub resumed_from: Option<PathBuf>,
-}
+pub use sacmrl_train::checkpoint::Restored;
 
-impl std::fmt::Debug for Restored {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Restored")
-            .field("counters", &self.counters)
-            .field("resumed_from", &self.resumed_from)
-            .finish()
-    }
-}
-
-/// Builds the learner; resumes from `out_dir`'s checkpoint when there is one.
+/// Builds the learner; resumes from `out_dir`'s checkpoint when there is one (the config must
+/// equal the checkpoint's apart from `run.updates` and `run.workers`).
 pub fn restore(config: &TrainConfig, out_dir: &Path) -> anyhow::Result<Restored> {
-    let mut learner = config.build_learner()?;
-    let dir = checkpoint_dir(out_dir);
-    if !dir.join("learner.ot").exists() {
-        return Ok(Restored {
-            learner,
-            counters: Counters {
-                seed: config.seed,
-                ..Counters::default()
-            },
-            resumed_from: None,
-        });
-    }
-    let saved = sacmrl_train::trainer::checkpoint_config(&dir)?;
-    let (mut a, mut b) = (saved, config.clone());
-    a.run.updates = 0;
-    b.run.updates = 0;
-    a.run.workers = 0;
-    b.run.workers = 0;
-    anyhow::ensure!(
-        a == b,
-        "the checkpoint in {} was written with a different config",
-        dir.display()
-    );
-    let counters = load_learner_checkpoint(&dir, &mut learner)?;
-    Ok(Restored {
-        learner,
-        counters,
-        resumed_from: Some(dir),
-    })
+    Ok(sacmrl_train::checkpoint::restore(
+        config,
+        out_dir,
+        Resume::IfPresent,
+    )?)
 }
 
-/// Runs updates until `config.run.updates` are done or the learner is stopping.
+/// The ingest queue, until it closes or the learner is stopping.
+struct Ingest<'a> {
+    shared: &'a Shared,
+    rx: mpsc::Receiver<Ingested>,
+    handle: tokio::runtime::Handle,
+}
+
+impl MetaRolloutSource for Ingest<'_> {
+    fn next_rollouts(&mut self) -> Result<Option<Vec<MetaRollout>>, TrainError> {
+        loop {
+            if self.shared.stopping.load(Ordering::Relaxed) {
+                return Ok(None);
+            }
+            let got = self.handle.block_on(async {
+                tokio::time::timeout(Duration::from_millis(200), self.rx.recv()).await
+            });
+            match got {
+                Err(_) => continue,
+                Ok(None) => return Ok(None),
+                Ok(Some(ing)) => return Ok(Some(vec![ing.rollout])),
+            }
+        }
+    }
+}
+
+/// Each new version: a snapshot for `on_publish` (shared memory) and for gRPC watchers,
+/// `GetPolicy` and `Act`.
+struct Publisher<'a, F> {
+    shared: &'a Shared,
+    on_publish: F,
+}
+
+impl<F: FnMut(&Snapshot)> WeightsSink for Publisher<'_, F> {
+    fn publish(&mut self, weights: PolicyWeights, updates: u64) -> Result<(), TrainError> {
+        let snap = Arc::new(
+            Snapshot::new(&weights, updates).map_err(|e| TrainError::Publish(format!("{e:#}")))?,
+        );
+        (self.on_publish)(&snap);
+        self.shared.publish(snap);
+        Ok(())
+    }
+}
+
+/// The scheduler service, asked for its CEM round after each update; it keeps its own state
+/// (its state file), so checkpoints here hold none.
+struct RemoteScheduler<'a> {
+    shared: &'a Shared,
+    handle: tokio::runtime::Handle,
+    /// The last round the scheduler reported (kept while it does not answer).
+    round: u64,
+    warned: bool,
+}
+
+impl SchedulerLink for RemoteScheduler<'_> {
+    fn cem_round(&mut self) -> u64 {
+        let mut client = self.shared.scheduler.clone();
+        let got = self.handle.block_on(async {
+            tokio::time::timeout(
+                Duration::from_secs(1),
+                client.get_state(v1::GetStateRequest {}),
+            )
+            .await
+        });
+        match got {
+            Ok(Ok(reply)) => {
+                self.round = reply.into_inner().round;
+                self.warned = false;
+            }
+            Ok(Err(status)) if !self.warned => {
+                self.warned = true;
+                tracing::warn!(
+                    "asking the scheduler for its CEM round: {}; training.csv repeats round {}",
+                    status.message(),
+                    self.round
+                );
+            }
+            Err(_) if !self.warned => {
+                self.warned = true;
+                tracing::warn!(
+                    "the scheduler did not say its CEM round within 1 s; training.csv repeats \
+                     round {}",
+                    self.round
+                );
+            }
+            _ => {}
+        }
+        self.round
+    }
+
+    fn state(&mut self) -> Option<SchedulerState> {
+        None
+    }
+}
+
+/// The learner's status (`GetStatus`) and metrics, kept per update.
+struct Status<'a> {
+    shared: &'a Shared,
+}
+
+impl ProgressSink for Status<'_> {
+    fn on_update(&mut self, p: &Progress) {
+        record_update_metrics(&self.shared.metrics, &p.stats, p.update_seconds);
+        *self.shared.progress.lock().expect("progress lock") = TrainProgress {
+            updates: p.update,
+            updates_total: p.updates_total,
+            // Set once the final checkpoint and figures are written (see `run`).
+            finished: false,
+            mean_return: p.stats.mean_return,
+            quantile: p.stats.quantile,
+            cvar: p.stats.cvar,
+            stale_dropped: p.stale_dropped,
+            update_seconds: p.total_update_seconds,
+            wait_seconds: p.total_wait_seconds,
+        };
+    }
+
+    fn on_stale(&mut self, _dropped: u64) {
+        self.shared.metrics.stale_dropped.inc();
+    }
+
+    fn on_checkpoint(&mut self, dir: &Path, manifest: &Manifest) {
+        tracing::info!(
+            update = manifest.counters.updates,
+            version = manifest.policy_version,
+            cem_round = manifest.cem_round,
+            "checkpoint written to {}",
+            dir.display()
+        );
+    }
+}
+
+/// Runs updates until `config.run.updates` are done or the learner is stopping (then what is
+/// not yet checkpointed is).
 pub fn run(
     config: &TrainConfig,
     out_dir: &Path,
     restored: Restored,
     shared: Arc<Shared>,
-    mut rx: mpsc::Receiver<Ingested>,
+    rx: mpsc::Receiver<Ingested>,
     handle: tokio::runtime::Handle,
-    mut on_publish: impl FnMut(&Snapshot),
+    on_publish: impl FnMut(&Snapshot),
 ) -> anyhow::Result<()> {
     let Restored {
         mut learner,
-        mut counters,
+        manifest,
         ..
     } = restored;
-    let mut csv = open_training_csv(out_dir)?;
-    let total = config.run.updates;
-    let n_batch = config.learner.meta_rollouts_per_update;
-    let started = Instant::now();
-    let start_steps = counters.vessel_steps;
-    let mut pending: Vec<MetaRollout> = Vec::new();
-    let (mut update_seconds, mut wait_seconds) = (0.0, 0.0);
-    while counters.updates < total {
-        let wait_started = Instant::now();
-        while pending.len() < n_batch {
-            if shared.stopping.load(Ordering::Relaxed) {
-                return Ok(());
-            }
-            let got = handle.block_on(async {
-                tokio::time::timeout(Duration::from_millis(200), rx.recv()).await
-            });
-            match got {
-                Err(_) => continue,
-                Ok(None) => return Ok(()),
-                Ok(Some(ing)) => {
-                    counters.vessel_steps += ing.rollout.vessel_steps;
-                    if learner.is_stale(&ing.rollout) {
-                        counters.stale_dropped += 1;
-                        shared.metrics.stale_dropped.inc();
-                    } else {
-                        pending.push(ing.rollout);
-                    }
-                }
-            }
-        }
-        wait_seconds += wait_started.elapsed().as_secs_f64();
-        let update_started = Instant::now();
-        let batch: Vec<MetaRollout> = pending.drain(..n_batch).collect();
-        let stats = learner.update(&batch, counters.updates as f64 / total as f64)?;
-        counters.updates += 1;
-        let (episodes, collision_rate, success_rate) = batch_progress(&batch);
-        counters.episodes += episodes;
-        counters.agent_steps += batch.iter().map(|m| m.agent_steps).sum::<u64>();
-        let weights = learner.weights()?;
-        let snap = Arc::new(Snapshot::new(&weights, counters.updates)?);
-        on_publish(&snap);
-        shared.publish(snap);
-        let this_update_seconds = update_started.elapsed().as_secs_f64();
-        update_seconds += this_update_seconds;
-        record_update_metrics(&shared.metrics, &stats, this_update_seconds);
-        let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-        let progress = Progress {
-            update: counters.updates,
-            updates_total: total,
-            policy_version: learner.policy_version(),
-            episodes: counters.episodes,
-            agent_steps: counters.agent_steps,
-            vessel_steps: counters.vessel_steps,
-            mean_return: stats.mean_return,
-            collision_rate,
-            success_rate,
-            vessel_steps_per_sec: (counters.vessel_steps - start_steps) as f64 / elapsed,
-            stale_dropped: counters.stale_dropped,
-            cem_round: 0,
-            stats: stats.clone(),
-        };
-        csv.write_all(csv_row(&progress).as_bytes())?;
-        {
-            let mut p = shared.progress.lock().expect("progress lock");
-            *p = TrainProgress {
-                updates: counters.updates,
-                updates_total: total,
-                finished: counters.updates >= total,
-                mean_return: stats.mean_return,
-                quantile: stats.quantile,
-                cvar: stats.cvar,
-                stale_dropped: counters.stale_dropped,
-                update_seconds,
-                wait_seconds,
-            };
-        }
-        tracing::debug!(
-            update = counters.updates,
-            version = learner.policy_version(),
-            "update done"
+    let round = manifest.cem_round;
+    let driven = drive(
+        config,
+        out_dir,
+        &mut learner,
+        manifest,
+        DriverIo {
+            source: &mut Ingest {
+                shared: &shared,
+                rx,
+                handle: handle.clone(),
+            },
+            weights: &mut Publisher {
+                shared: &shared,
+                on_publish,
+            },
+            scheduler: &mut RemoteScheduler {
+                shared: &shared,
+                handle,
+                round,
+                warned: false,
+            },
+            progress: &mut Status { shared: &shared },
+        },
+    )?;
+    let updates = driven.manifest.counters.updates;
+    if driven.finished {
+        shared.progress.lock().expect("progress lock").finished = true;
+        tracing::info!(updates, "training finished");
+    } else {
+        tracing::info!(
+            updates,
+            "training stopped; the checkpoint holds every update"
         );
-        if counters
-            .updates
-            .is_multiple_of(config.run.checkpoint_every_updates)
-            || counters.updates == total
-        {
-            write_checkpoint_with(out_dir, config, &learner, None, &counters)?;
-            tracing::info!(
-                update = counters.updates,
-                version = learner.policy_version(),
-                "checkpoint written"
-            );
-        }
     }
-    let mut p = shared.progress.lock().expect("progress lock");
-    p.finished = true;
-    tracing::info!(updates = counters.updates, "training finished");
     Ok(())
 }
 
@@ -204,4 +242,10 @@ fn record_update_metrics(
     m.return_cvar.set(stats.cvar);
     m.return_mean.set(stats.mean_return);
     m.cvar_alpha.set(stats.alpha);
+    m.update_policy_lag.set(stats.policy_lag_mean);
+    m.update_lagged_ratio.set(stats.lagged_share);
+    m.importance_weight_mean.set(stats.is_weight_mean);
+    m.importance_weight_max.set(stats.is_weight_max);
+    m.importance_weight_truncated_ratio
+        .set(stats.is_weight_truncated_share);
 }

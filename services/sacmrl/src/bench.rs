@@ -33,11 +33,23 @@ pub enum BenchCommand {
     },
     /// Learner throughput: agent-step samples per second for one update (all epochs) at the
     /// configured sizes, on a batch collected with the initial policy.
+    ///
+    /// Each repeat learns from data of the learner's current version (on-policy), unless
+    /// `--lag` stamps it that many versions old: then the V-trace re-evaluation runs too.
     Learner {
         #[arg(long, default_value = "configs/train.toml")]
         config: std::path::PathBuf,
         #[arg(long, default_value_t = 3)]
         repeats: usize,
+        /// How many versions the batch's behaviour policy lags the learner.
+        #[arg(long, default_value_t = 0)]
+        lag: u64,
+        /// Override `learner.device` (cpu, cuda, auto).
+        #[arg(long)]
+        device: Option<String>,
+        /// Override `learner.torch_threads` (0: automatic).
+        #[arg(long)]
+        threads: Option<usize>,
         #[arg(long)]
         json: bool,
     },
@@ -117,6 +129,11 @@ struct SimBench {
     episodes_finished: u64,
 }
 
+/// libtorch's intra-op thread count in this process.
+fn tch_threads() -> i32 {
+    sacmrl_learner::learner::torch_threads()
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     let n = v.len();
@@ -146,9 +163,20 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Learner {
             config,
             repeats,
+            lag,
+            device,
+            threads,
             json,
         } => {
-            let config = sacmrl_train::TrainConfig::load(&config)?;
+            let mut config = sacmrl_train::TrainConfig::load(&config)?;
+            if let Some(device) = device {
+                config.learner.device =
+                    serde_json::from_value(serde_json::Value::String(device))
+                        .map_err(|e| anyhow::anyhow!("--device: {e} (cpu, cuda or auto)"))?;
+            }
+            if let Some(threads) = threads {
+                config.learner.torch_threads = threads;
+            }
             let (mut worker, mut supplier, mut learner) = worker_for(&config)?;
             let n = config.learner.meta_rollouts_per_update;
             let mut batch = Vec::new();
@@ -158,11 +186,20 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             batch.truncate(n);
             let samples: u64 = batch.iter().map(|m| m.agent_steps).sum();
             let mut secs = Vec::new();
+            let mut phases = Vec::new();
             for _ in 0..repeats.max(1) {
+                let version = learner.policy_version().saturating_sub(lag);
+                for chunk in batch.iter_mut().flat_map(|m| &mut m.chunks) {
+                    chunk.policy_version = version;
+                }
                 let start = Instant::now();
-                learner.update(&batch, 0.5)?;
+                let stats = learner.update(&batch, 0.5)?;
                 secs.push(start.elapsed().as_secs_f64());
+                phases.push(stats.seconds);
             }
+            // The phases of the update whose time is the median.
+            phases.sort_by(|a, b| a.total.total_cmp(&b.total));
+            let median_phases = phases[phases.len() / 2];
             let median_s = median(&mut secs);
             let report = serde_json::json!({
                 "learner_samples_per_sec": samples as f64 / median_s,
@@ -173,6 +210,9 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 "minibatch_chunks": config.learner.minibatch_chunks,
                 "chunk_steps": config.worker.chunk_steps,
                 "device": format!("{:?}", learner.device()),
+                "torch_threads": tch_threads(),
+                "lag": lag,
+                "phase_seconds": median_phases,
             });
             if json {
                 println!("{report}");
@@ -182,6 +222,11 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                     samples as f64 / median_s,
                     median_s,
                     secs.len()
+                );
+                let p = median_phases;
+                println!(
+                    "  phases (s): prepare {:.3}, batch {:.3}, forward {:.3}, backward {:.3}, optimizer {:.3}",
+                    p.prepare, p.batch, p.forward, p.backward, p.optimizer
                 );
             }
             Ok(())

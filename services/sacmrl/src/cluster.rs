@@ -5,7 +5,9 @@
 //! progress bar from the learner's status, serves the `sacmrl.v1.Control` API through which
 //! `sacmrl scale` changes the worker count, and stops everything in order when training is
 //! done (workers first, so their last leases are abandoned cleanly; then the learner; then the
-//! scheduler, which saves its state). It records where everything listens in
+//! scheduler, which saves its state; the supervisor then copies that state into the learner's
+//! checkpoint as `scheduler.json`, so both modes leave the same run directory). It records
+//! where everything listens in
 //! `<out>/cluster.json` and in a discovery file under the temporary directory, which is how
 //! `sacmrl status` and `sacmrl scale` find a local training without addresses. `cluster.json`
 //! also records the scheduler's and the learner's bound Prometheus `/metrics` addresses (from
@@ -24,7 +26,7 @@ use tonic::{Request, Response, Status};
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::control_server::{Control, ControlServer};
 use sacmrl_proto::v1::learner_client::LearnerClient;
-use sacmrl_train::TrainConfig;
+use sacmrl_train::{TrainConfig, checkpoint};
 
 /// Where a local training listens; `<out>/cluster.json` and the discovery file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -388,7 +390,9 @@ pub fn run_cluster(
             "--listen".into(),
             args.scheduler_listen.clone(),
             "--state-file".into(),
-            out.join("scheduler-state.json").display().to_string(),
+            out.join(checkpoint::SCHEDULER_STATE_FILE)
+                .display()
+                .to_string(),
             "--run-id".into(),
             run_id.clone(),
             "--lease-ms".into(),
@@ -417,6 +421,8 @@ pub fn run_cluster(
             run_id.clone(),
             "--shm".into(),
             (args.transport == sacmrl_rollout_worker::TransportKind::Shm).to_string(),
+            "--colocated-workers".into(),
+            n_workers.to_string(),
         ]
         .into_iter()
         .chain(metrics_flag(&args.learner_metrics_listen))
@@ -534,7 +540,7 @@ pub fn run_cluster(
             tracing::warn!("interrupted: stopping the training (resume with --resume)");
         }
         Ok(ClusterOutcome {
-            checkpoint_dir: out.join("checkpoint"),
+            checkpoint_dir: out.join(checkpoint::CHECKPOINT),
             updates: last_updates,
             seconds: started.elapsed().as_secs_f64(),
         })
@@ -546,7 +552,24 @@ pub fn run_cluster(
         wait_or_kill(&mut svc.child, Duration::from_secs(30));
         tracing::debug!(service = svc.name, "stopped");
     }
+    if let Err(e) = checkpoint_scheduler_state(out) {
+        tracing::warn!("adding the sampler state to the checkpoint: {e:#}");
+    }
     result
+}
+
+/// Puts the sampler state that the stopped scheduler saved into the learner's checkpoint as
+/// `scheduler.json`, so that a cluster run leaves the same run directory as an in-process one
+/// (`sacmrl_train::checkpoint`). The scheduler's own state file stays what it resumes from.
+fn checkpoint_scheduler_state(out: &Path) -> Result<()> {
+    let dir = out.join(checkpoint::CHECKPOINT);
+    let file = out.join(checkpoint::SCHEDULER_STATE_FILE);
+    if !dir.join(checkpoint::LEARNER_WEIGHTS).exists() || !file.exists() {
+        return Ok(());
+    }
+    let saved = sacmrl_scheduler_svc::StateFile::read(&file)?;
+    checkpoint::write_scheduler_state(&dir, &saved.scheduler)?;
+    Ok(())
 }
 
 struct RemoveOnDrop(PathBuf);

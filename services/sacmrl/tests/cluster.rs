@@ -281,3 +281,140 @@ fn train_scales_its_worker_processes_1_to_3_to_1_while_training() {
     assert!(sup.terminate(Duration::from_secs(60)), "{}", sup.log_text());
     assert!(out.join("checkpoint/learner.ot").exists());
 }
+
+/// Runs `sacmrl <args>` to its end (at most `T`), panicking with its log if it fails.
+fn run_to_end(dir: &std::path::Path, name: &str, args: &[String]) {
+    let mut p = spawn(dir, name, args);
+    let status = wait_for(&format!("`sacmrl {}` to finish", args[0]), T, || {
+        p.child.as_mut().unwrap().try_wait().unwrap()
+    });
+    assert!(status.success(), "{name}: {status}\n{}", p.log_text());
+}
+
+/// The file names in `dir`, sorted.
+fn names(dir: &std::path::Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn train_leaves_the_same_run_directory_in_the_cluster_and_in_process() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = fixture("cluster.toml").display().to_string();
+    let (cluster, in_process) = (d.join("cluster"), d.join("in-process"));
+    let common = |out: &std::path::Path| -> Vec<String> {
+        [
+            "train",
+            "--config",
+            &cfg,
+            "--out",
+            &out.display().to_string(),
+            "--updates",
+            "6",
+            "--no-eval",
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let mut args = common(&cluster);
+    args.extend(
+        [
+            "--workers",
+            "1",
+            "--scheduler-listen",
+            "127.0.0.1:0",
+            "--learner-listen",
+            "127.0.0.1:0",
+            "--control-listen",
+            "127.0.0.1:0",
+            "--scheduler-metrics-listen",
+            "off",
+            "--learner-metrics-listen",
+            "off",
+        ]
+        .map(String::from),
+    );
+    run_to_end(d, "train-cluster", &args);
+    let mut args = common(&in_process);
+    args.push("--in-process".into());
+    run_to_end(d, "train-in-process", &args);
+
+    let checkpoint_files = [
+        "config.toml",
+        "learner.json",
+        "learner.ot",
+        "policy.sacmrlw",
+        "scheduler.json",
+        "trainer.json",
+    ];
+    for out in [&cluster, &in_process] {
+        let top = names(out);
+        for f in [
+            "checkpoint",
+            "collision_rate.png",
+            "collision_rate.svg",
+            "config.resolved.toml",
+            "training.csv",
+            "training.png",
+            "training.svg",
+        ] {
+            assert!(
+                top.contains(&f.to_string()),
+                "{}: no {f} in {top:?}",
+                out.display()
+            );
+        }
+        assert!(
+            !top.iter().any(|n| n.contains("tmp")),
+            "{}: temporary files left: {top:?}",
+            out.display()
+        );
+        assert_eq!(names(&out.join("checkpoint")), checkpoint_files);
+        let csv = std::fs::read_to_string(out.join("training.csv")).unwrap();
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        let updates: Vec<u64> = rows
+            .iter()
+            .map(|r| r[col("update")].parse().unwrap())
+            .collect();
+        assert_eq!(updates, (1..=6).collect::<Vec<_>>(), "{}", out.display());
+        // The scheduler's CEM round (8 reports a round; 24 meta-rollouts were learned from).
+        let rounds: Vec<u64> = rows
+            .iter()
+            .map(|r| r[col("cem_round")].parse().unwrap())
+            .collect();
+        assert!(
+            rounds.windows(2).all(|w| w[0] <= w[1]) && *rounds.last().unwrap() >= 1,
+            "{}: cem_round {rounds:?}",
+            out.display()
+        );
+        let manifest: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("checkpoint/trainer.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(manifest["updates"], 6, "{manifest}");
+        assert_eq!(manifest["policy_version"], 6, "{manifest}");
+        assert_eq!(manifest["cem_round"], *rounds.last().unwrap(), "{manifest}");
+        let sampler: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("checkpoint/scheduler.json")).unwrap(),
+        )
+        .unwrap();
+        assert!(
+            sampler["sampler"]["round"].as_u64().unwrap() >= *rounds.last().unwrap(),
+            "{sampler}"
+        );
+    }
+    // The cluster's own extras.
+    let top = names(&cluster);
+    for f in ["cluster.json", "logs", "scheduler-state.json"] {
+        assert!(top.contains(&f.to_string()), "no {f} in {top:?}");
+    }
+}

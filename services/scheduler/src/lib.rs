@@ -50,12 +50,22 @@ pub struct SchedulerArgs {
 
 /// What the state file holds.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-struct StateFile {
-    run_id: String,
-    generator: String,
-    seed: u64,
-    policy_version: u64,
-    scheduler: SchedulerState,
+pub struct StateFile {
+    pub run_id: String,
+    pub generator: String,
+    pub seed: u64,
+    pub policy_version: u64,
+    /// The scheduler role's state (what an in-process checkpoint's `scheduler.json` holds).
+    pub scheduler: SchedulerState,
+}
+
+impl StateFile {
+    /// Reads a state file.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    }
 }
 
 struct Inner {
@@ -112,10 +122,7 @@ impl SchedulerService {
         let mut scheduler = args.config.build_scheduler()?;
         let mut policy_version = 0;
         if args.state_file.exists() {
-            let text = std::fs::read_to_string(&args.state_file)
-                .with_context(|| format!("reading {}", args.state_file.display()))?;
-            let saved: StateFile = serde_json::from_str(&text)
-                .with_context(|| format!("parsing {}", args.state_file.display()))?;
+            let saved = StateFile::read(&args.state_file)?;
             anyhow::ensure!(
                 saved.generator == args.config.task.generator && saved.seed == args.config.seed,
                 "{} was written for generator `{}` seed {}, the config has `{}` seed {}",

@@ -1,0 +1,490 @@
+//! The update driver: the one training loop of every `sacmrl train`, in process
+//! ([`crate::trainer`]) and in the learner service (`services/learner`).
+//!
+//! ```text
+//! MetaRolloutSource ──meta-rollouts──▶ staleness (Learner::is_stale) ──batch──▶ Learner::update
+//!                                                                                  │
+//!   WeightsSink ◀── new policy version ──┬── progress ──▶ ProgressSink, training.csv │
+//!   SchedulerLink ── CEM round, sampler state ──▶ checkpoint/ and figures (cadence) ◀┘
+//! ```
+//!
+//! The driver owns what both loops share: batch assembly (meta-rollouts in arrival order,
+//! stale ones dropped and counted, leftovers kept for the next batch), the update with the
+//! training progress, publishing, the `training.csv` row, the checkpoint cadence
+//! (`run.checkpoint_every_updates`, the last update, and a stop with updates not yet saved),
+//! the figures (with every checkpoint and at the end) and the resume rules (through
+//! [`crate::checkpoint`]). What differs between the two lives behind small traits: where
+//! meta-rollouts come from ([`MetaRolloutSource`]), where weights go ([`WeightsSink`]), what
+//! the scheduler says ([`SchedulerLink`]) and who watches ([`ProgressSink`]).
+
+use std::fs::OpenOptions;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use sacmrl_infer::PolicyWeights;
+use sacmrl_learner::learner::{Learner, UpdateStats};
+use sacmrl_rollout::MetaRollout;
+use sacmrl_scheduler::SchedulerState;
+
+use crate::checkpoint::{self, CHECKPOINT, LEARNER_WEIGHTS, Manifest, TRAINING_CSV, io_err};
+use crate::figures::{CurvePoint, training_curves};
+use crate::{TrainConfig, TrainError};
+
+/// What the driver reports after each update.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Progress {
+    pub update: u64,
+    pub updates_total: u64,
+    pub policy_version: u64,
+    pub episodes: u64,
+    pub agent_steps: u64,
+    pub vessel_steps: u64,
+    /// Mean meta-rollout return of the update's batch.
+    pub mean_return: f64,
+    /// Share of the batch's policy-vessel episodes that ended in a collision (vessel, obstacle
+    /// or leaving the area).
+    pub collision_rate: f64,
+    /// Share of the batch's episodes in which every policy vessel reached its goal.
+    pub success_rate: f64,
+    /// Vessel-steps simulated per second since the start of this run.
+    pub vessel_steps_per_sec: f64,
+    pub stale_dropped: u64,
+    /// The scheduler's CEM round after the update.
+    pub cem_round: u64,
+    /// Seconds of this update, publishing included.
+    pub update_seconds: f64,
+    /// Seconds spent updating (publishing included) and waiting for meta-rollouts since this
+    /// process started driving.
+    pub total_update_seconds: f64,
+    pub total_wait_seconds: f64,
+    pub stats: UpdateStats,
+}
+
+/// Receives progress (the CLI draws a progress bar from it; the learner service keeps its
+/// status and metrics with it).
+pub trait ProgressSink {
+    fn on_update(&mut self, progress: &Progress);
+    /// A meta-rollout was dropped as stale; `dropped` counts them over the whole run.
+    fn on_stale(&mut self, _dropped: u64) {}
+    /// A checkpoint was written to `dir`.
+    fn on_checkpoint(&mut self, _dir: &Path, _manifest: &Manifest) {}
+}
+
+impl<F: FnMut(&Progress)> ProgressSink for F {
+    fn on_update(&mut self, progress: &Progress) {
+        self(progress)
+    }
+}
+
+/// Where admitted meta-rollouts come from.
+pub trait MetaRolloutSource {
+    /// Waits for the next meta-rollouts: at least one, those that arrived together, in order;
+    /// `None` when the source has stopped (the driver then saves what it has and returns).
+    fn next_rollouts(&mut self) -> Result<Option<Vec<MetaRollout>>, TrainError>;
+}
+
+/// Where each new policy version goes.
+pub trait WeightsSink {
+    /// Publishes the policy after update number `updates` (of the whole run).
+    fn publish(&mut self, weights: PolicyWeights, updates: u64) -> Result<(), TrainError>;
+}
+
+/// What the driver asks the scheduler role.
+pub trait SchedulerLink {
+    /// The scheduler's CEM round now.
+    fn cem_round(&mut self) -> u64;
+    /// The sampler state to checkpoint with the learner; `None` where the scheduler keeps its
+    /// own state (the scheduler service).
+    fn state(&mut self) -> Option<SchedulerState>;
+}
+
+/// The roles the driver talks to.
+pub struct DriverIo<'a> {
+    pub source: &'a mut dyn MetaRolloutSource,
+    pub weights: &'a mut dyn WeightsSink,
+    pub scheduler: &'a mut dyn SchedulerLink,
+    pub progress: &'a mut dyn ProgressSink,
+}
+
+impl std::fmt::Debug for DriverIo<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DriverIo").finish_non_exhaustive()
+    }
+}
+
+/// What a drive leaves.
+#[derive(Debug, Clone)]
+pub struct Driven {
+    /// The run's counters: what `checkpoint/trainer.json` holds at the end.
+    pub manifest: Manifest,
+    /// The progress of the last update of this drive (default when there was none).
+    pub last: Progress,
+    /// The progress of every update of this drive.
+    pub history: Vec<Progress>,
+    /// `run.updates` were reached; false when the source stopped first.
+    pub finished: bool,
+    pub checkpoint_dir: PathBuf,
+    pub seconds: f64,
+}
+
+/// Episodes, collision rate of policy vessels and success rate of a batch.
+pub fn batch_progress(batch: &[MetaRollout]) -> (u64, f64, f64) {
+    let (mut episodes, mut agent_eps, mut collisions, mut successes) = (0u64, 0u64, 0u64, 0u64);
+    for m in batch {
+        for ep in &m.episodes {
+            episodes += 1;
+            if ep.success() {
+                successes += 1;
+            }
+            for v in ep.vessels.iter().filter(|v| v.is_agent) {
+                agent_eps += 1;
+                if v.outcome.is_collision() {
+                    collisions += 1;
+                }
+            }
+        }
+    }
+    (
+        episodes,
+        collisions as f64 / agent_eps.max(1) as f64,
+        successes as f64 / episodes.max(1) as f64,
+    )
+}
+
+/// The header of `training.csv`.
+pub const CSV_HEADER: &str = "update,policy_version,episodes,agent_steps,vessel_steps,mean_return,collision_rate,success_rate,alpha,quantile,cvar,policy_loss,value_loss,entropy,approx_kl,clip_fraction,sgmra_loss,gate_loss,grad_norm,vessel_steps_per_sec,stale_dropped,cem_round,policy_lag_mean,is_weight_mean,is_weight_truncated_share,update_seconds\n";
+
+/// One row of `training.csv`.
+pub fn csv_row(p: &Progress) -> String {
+    let s = &p.stats;
+    format!(
+        "{},{},{},{},{},{:.5},{:.5},{:.5},{:.4},{:.5},{:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.6},{:.6},{:.5},{:.1},{},{},{:.3},{:.4},{:.4},{:.4}\n",
+        p.update,
+        p.policy_version,
+        p.episodes,
+        p.agent_steps,
+        p.vessel_steps,
+        p.mean_return,
+        p.collision_rate,
+        p.success_rate,
+        s.alpha,
+        s.quantile,
+        s.cvar,
+        s.policy_loss,
+        s.value_loss,
+        s.entropy,
+        s.approx_kl,
+        s.clip_fraction,
+        s.sgmra_loss,
+        s.gate_loss,
+        s.grad_norm,
+        p.vessel_steps_per_sec,
+        p.stale_dropped,
+        p.cem_round,
+        s.policy_lag_mean,
+        s.is_weight_mean,
+        s.is_weight_truncated_share,
+        s.seconds.total
+    )
+}
+
+/// Opens `out_dir/training.csv` for appending (a new file gets the header first) after cutting
+/// it back to the rows of updates `1..=keep_updates` (rows a stopped or killed learner wrote
+/// after its last checkpoint describe updates that resuming repeats). Returns the file and the
+/// curve points of the rows kept.
+pub fn open_training_csv(
+    out_dir: &Path,
+    keep_updates: u64,
+) -> Result<(std::fs::File, Vec<CurvePoint>), TrainError> {
+    let path = out_dir.join(TRAINING_CSV);
+    let mut curve = Vec::new();
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        let (kept, dropped) = cut_csv(&text, keep_updates, &mut curve);
+        if dropped > 0 {
+            let tmp = out_dir.join(format!(".{TRAINING_CSV}.tmp"));
+            std::fs::write(&tmp, kept).map_err(|e| io_err(&tmp, e))?;
+            std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
+            tracing::info!(
+                rows = dropped,
+                "dropped the rows of {} after update {keep_updates} (not in the checkpoint)",
+                path.display()
+            );
+        }
+    }
+    let mut csv = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(|e| io_err(&path, e))?;
+    if csv.metadata().map(|m| m.len() == 0).unwrap_or(true) {
+        csv.write_all(CSV_HEADER.as_bytes())
+            .map_err(|e| io_err(&path, e))?;
+    }
+    Ok((csv, curve))
+}
+
+/// The rows of `text` up to update `keep` (the header and unreadable lines are kept), the
+/// number of rows dropped, and the curve points of the rows kept.
+fn cut_csv(text: &str, keep: u64, curve: &mut Vec<CurvePoint>) -> (String, usize) {
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else {
+        return (String::new(), 0);
+    };
+    let names: Vec<&str> = header.split(',').collect();
+    let col = |name: &str| names.iter().position(|n| *n == name);
+    let cols = (
+        col("update"),
+        col("episodes"),
+        col("mean_return"),
+        col("collision_rate"),
+        col("success_rate"),
+    );
+    let mut kept = format!("{header}\n");
+    let mut dropped = 0;
+    for line in lines {
+        let fields: Vec<&str> = line.split(',').collect();
+        let get = |i: Option<usize>| i.and_then(|i| fields.get(i)).map(|f| f.trim());
+        if let Some(update) = get(cols.0).and_then(|f| f.parse::<u64>().ok())
+            && update > keep
+        {
+            dropped += 1;
+            continue;
+        }
+        kept.push_str(line);
+        kept.push('\n');
+        let num = |i| get(i).and_then(|f| f.parse::<f64>().ok());
+        if let (Some(episodes), Some(mean_return), Some(collision_rate), Some(success_rate)) =
+            (num(cols.1), num(cols.2), num(cols.3), num(cols.4))
+        {
+            curve.push(CurvePoint {
+                episodes,
+                mean_return,
+                collision_rate,
+                success_rate,
+            });
+        }
+    }
+    (kept, dropped)
+}
+
+/// Runs updates of `learner` until `config.run.updates` are done (counted over the whole run,
+/// from `manifest`) or `io.source` stops, writing into run directory `out_dir`.
+///
+/// Per update: meta-rollouts from the source until a batch of
+/// `learner.meta_rollouts_per_update` fresh ones is pending (stale ones are counted and
+/// dropped; the rest of what arrived together waits for the next batch); the update with
+/// training progress `updates / run.updates`; the new weights to `io.weights`; the progress
+/// (with the scheduler's CEM round) as a `training.csv` row and to `io.progress`; a checkpoint
+/// (with the scheduler's state where it gives one) and the figures every
+/// `run.checkpoint_every_updates` and after the last update. When the source stops, what the
+/// checkpoint does not hold yet (updates, counts of meta-rollouts that arrived since) is
+/// checkpointed and the figures are drawn; meta-rollouts still waiting for a batch are dropped.
+pub fn drive(
+    config: &TrainConfig,
+    out_dir: &Path,
+    learner: &mut Learner,
+    manifest: Manifest,
+    io: DriverIo<'_>,
+) -> Result<Driven, TrainError> {
+    let DriverIo {
+        source,
+        weights,
+        scheduler,
+        progress,
+    } = io;
+    let mut manifest = Manifest {
+        format: checkpoint::FORMAT,
+        ..manifest
+    };
+    let csv_path = out_dir.join(TRAINING_CSV);
+    let (mut csv, mut curve) = open_training_csv(out_dir, manifest.counters.updates)?;
+    let checkpoint_dir = out_dir.join(CHECKPOINT);
+    let started = Instant::now();
+    let start_vessel_steps = manifest.counters.vessel_steps;
+    let total = config.run.updates;
+    let n_batch = config.learner.meta_rollouts_per_update;
+    let every = config.run.checkpoint_every_updates;
+    // What checkpoint/ holds (None: nothing of this run).
+    let mut saved = checkpoint_dir
+        .join(LEARNER_WEIGHTS)
+        .exists()
+        .then(|| manifest.clone());
+    let mut drawn = false;
+    let mut pending: Vec<MetaRollout> = Vec::new();
+    let mut history = Vec::new();
+    let mut last = Progress::default();
+    let (mut total_update_seconds, mut total_wait_seconds) = (0.0, 0.0);
+
+    'updates: while manifest.counters.updates < total {
+        let wait_started = Instant::now();
+        while pending.len() < n_batch {
+            let Some(incoming) = source.next_rollouts()? else {
+                break 'updates;
+            };
+            for m in incoming {
+                manifest.counters.vessel_steps += m.vessel_steps;
+                if learner.is_stale(&m) {
+                    manifest.counters.stale_dropped += 1;
+                    progress.on_stale(manifest.counters.stale_dropped);
+                } else {
+                    pending.push(m);
+                }
+            }
+        }
+        total_wait_seconds += wait_started.elapsed().as_secs_f64();
+        let update_started = Instant::now();
+        let batch: Vec<MetaRollout> = pending.drain(..n_batch).collect();
+        let stats = learner.update(&batch, manifest.counters.updates as f64 / total as f64)?;
+        manifest.counters.updates += 1;
+        let (episodes, collision_rate, success_rate) = batch_progress(&batch);
+        manifest.counters.episodes += episodes;
+        manifest.counters.agent_steps += batch.iter().map(|m| m.agent_steps).sum::<u64>();
+        weights.publish(learner.weights()?, manifest.counters.updates)?;
+        let update_seconds = update_started.elapsed().as_secs_f64();
+        total_update_seconds += update_seconds;
+        let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+        let c = manifest.counters;
+        last = Progress {
+            update: c.updates,
+            updates_total: total,
+            policy_version: learner.policy_version(),
+            episodes: c.episodes,
+            agent_steps: c.agent_steps,
+            vessel_steps: c.vessel_steps,
+            mean_return: stats.mean_return,
+            collision_rate,
+            success_rate,
+            vessel_steps_per_sec: (c.vessel_steps - start_vessel_steps) as f64 / elapsed,
+            stale_dropped: c.stale_dropped,
+            cem_round: scheduler.cem_round(),
+            update_seconds,
+            total_update_seconds,
+            total_wait_seconds,
+            stats,
+        };
+        manifest.policy_version = last.policy_version;
+        manifest.cem_round = last.cem_round;
+        csv.write_all(csv_row(&last).as_bytes())
+            .map_err(|e| io_err(&csv_path, e))?;
+        progress.on_update(&last);
+        tracing::debug!(
+            update = c.updates,
+            version = last.policy_version,
+            "update done"
+        );
+        curve.push(CurvePoint::from(&last));
+        history.push(last.clone());
+        drawn = false;
+        if c.updates.is_multiple_of(every) || c.updates == total {
+            save(
+                out_dir, config, learner, &manifest, &curve, scheduler, progress,
+            )?;
+            saved = Some(manifest.clone());
+            drawn = true;
+        }
+    }
+    // A stop leaves the checkpoint holding every update and every count.
+    if saved.as_ref() != Some(&manifest) {
+        save(
+            out_dir, config, learner, &manifest, &curve, scheduler, progress,
+        )?;
+    } else if !drawn {
+        training_curves(&curve, out_dir)?;
+    }
+    Ok(Driven {
+        finished: manifest.counters.updates >= total,
+        manifest,
+        last,
+        history,
+        checkpoint_dir,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// A checkpoint (with the scheduler's state where it gives one) and the figures.
+fn save(
+    out_dir: &Path,
+    config: &TrainConfig,
+    learner: &Learner,
+    manifest: &Manifest,
+    curve: &[CurvePoint],
+    scheduler: &mut dyn SchedulerLink,
+    progress: &mut dyn ProgressSink,
+) -> Result<(), TrainError> {
+    let state = scheduler.state();
+    let dir = checkpoint::write(out_dir, config, learner, manifest, state.as_ref())?;
+    training_curves(curve, out_dir)?;
+    tracing::debug!(
+        update = manifest.counters.updates,
+        version = manifest.policy_version,
+        "checkpoint written"
+    );
+    progress.on_checkpoint(&dir, manifest);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(update: u64, episodes: u64) -> String {
+        csv_row(&Progress {
+            update,
+            episodes,
+            mean_return: -(update as f64),
+            collision_rate: 0.25,
+            success_rate: 0.5,
+            ..Progress::default()
+        })
+    }
+
+    #[test]
+    fn the_csv_is_cut_back_to_the_checkpoint_and_read_as_curve_points() {
+        let text = format!("{CSV_HEADER}{}{}{}", row(1, 16), row(2, 32), row(3, 48));
+        let mut curve = Vec::new();
+        let (kept, dropped) = cut_csv(&text, 2, &mut curve);
+        assert_eq!(dropped, 1);
+        assert_eq!(kept, format!("{CSV_HEADER}{}{}", row(1, 16), row(2, 32)));
+        assert_eq!(
+            curve,
+            vec![
+                CurvePoint {
+                    episodes: 16.0,
+                    mean_return: -1.0,
+                    collision_rate: 0.25,
+                    success_rate: 0.5
+                },
+                CurvePoint {
+                    episodes: 32.0,
+                    mean_return: -2.0,
+                    collision_rate: 0.25,
+                    success_rate: 0.5
+                },
+            ]
+        );
+        let mut curve = Vec::new();
+        assert_eq!(cut_csv(&text, 3, &mut curve), (text.clone(), 0));
+        assert_eq!(curve.len(), 3);
+        assert_eq!(
+            cut_csv(&text, 0, &mut Vec::new()),
+            (CSV_HEADER.to_string(), 3)
+        );
+    }
+
+    #[test]
+    fn opening_the_csv_writes_the_header_once_and_cuts_in_place() {
+        let dir = tempfile::tempdir().unwrap();
+        let (mut f, curve) = open_training_csv(dir.path(), 0).unwrap();
+        assert!(curve.is_empty());
+        f.write_all(row(1, 16).as_bytes()).unwrap();
+        f.write_all(row(2, 32).as_bytes()).unwrap();
+        drop(f);
+        let (_, curve) = open_training_csv(dir.path(), 1).unwrap();
+        assert_eq!(curve.len(), 1);
+        let text = std::fs::read_to_string(dir.path().join(TRAINING_CSV)).unwrap();
+        assert_eq!(text, format!("{CSV_HEADER}{}", row(1, 16)));
+    }
+}
