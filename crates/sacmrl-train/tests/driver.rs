@@ -48,15 +48,17 @@ fn small_config(updates: u64) -> TrainConfig {
 fn csv_without_timing(dir: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(dir.join("training.csv")).unwrap();
     let header: Vec<&str> = CSV_HEADER.trim_end().split(',').collect();
-    let timing = header
+    let timing: Vec<usize> = ["vessel_steps_per_sec", "update_seconds"]
         .iter()
-        .position(|h| *h == "vessel_steps_per_sec")
-        .unwrap();
+        .map(|name| header.iter().position(|h| h == name).unwrap())
+        .collect();
     text.lines()
         .map(|l| {
-            let mut f: Vec<String> = l.split(',').map(String::from).collect();
-            f.remove(timing);
-            f
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| !timing.contains(i))
+                .map(|(_, f)| f.to_owned())
+                .collect()
         })
         .collect()
 }

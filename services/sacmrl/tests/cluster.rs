@@ -188,8 +188,11 @@ fn a_restarted_learner_resumes_from_its_checkpoint_and_workers_reconnect() {
         "{} < {restored}",
         first.policy_version
     );
+    // Both workers deliver to the restarted learner and take its policy. The learner makes
+    // several updates a second, so it may pass restored + 2 before a worker's reconnect
+    // backoff has fetched the restored policy: wait for both, do not race them.
     let st = wait_for(
-        "both workers to deliver to the restarted learner",
+        "both workers to deliver to the restarted learner and run its policy",
         T,
         || {
             status(&rt, &laddr).filter(|s| {
@@ -197,15 +200,11 @@ fn a_restarted_learner_resumes_from_its_checkpoint_and_workers_reconnect() {
                     && s.meta_rollouts_by_grpc > 0
                     && s.policy_version >= restored + 2
                     && s.workers == 2
+                    && s.worker_list.iter().all(|w| w.policy_version >= restored)
             })
         },
     );
-    for w in &st.worker_list {
-        assert!(
-            w.policy_version >= restored,
-            "{w:?} runs a policy from before the restart"
-        );
-    }
+    assert_eq!(st.worker_list.len(), 2, "{:?}", st.worker_list);
 }
 
 #[test]
