@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::InferError;
 
-/// Architecture of the SACMRL policy network (DESIGN.md §3).
+/// Architecture of the SACMRL policy network (the layers: `Policy::forward_step`).
 ///
 /// The learner builds its tch model from this, the weight file carries it in its header, and
 /// [`crate::Policy`] checks every tensor shape against it, so a worker can never run weights with

@@ -1,5 +1,5 @@
 //! The SACMRL policy network in tch: per-vessel encoder, ATOC initiation gate, attention
-//! communication, GRU core (RL² inputs), categorical actor head and critic head (DESIGN.md §3).
+//! communication, GRU core (RL² inputs), categorical actor head and critic head.
 //!
 //! `sacmrl_infer::Policy` runs the same network in pure Rust for the rollout workers; the
 //! tensor names, shapes and every step of the forward pass are shared with it, and

@@ -30,7 +30,7 @@ pub fn segment_min_distance_sq(p0x: f64, p0y: f64, dx: f64, dy: f64) -> (f64, f6
 
 /// Whether a point at (dx east, dy north) from a vessel with compass heading `heading_rad`
 /// lies inside its four-quadrant ship domain scaled by `scale`: semi-axes fore 3.5L, aft 1.5L,
-/// starboard 3L + B/2, port L + B/2 (`../shared/reference/ship-models.md`).
+/// starboard 3L + B/2, port L + B/2.
 pub fn in_domain(t: &VesselType, scale: f64, heading_rad: f64, dx: f64, dy: f64) -> bool {
     let (s, c) = heading_rad.sin_cos();
     in_domain_sc(t.length_m, t.beam_m, scale, s, c, dx, dy)

@@ -111,7 +111,8 @@ impl VesselType {
     }
 }
 
-/// The vessel types shipped with sacmrl (see `../shared/reference/ship-models.md`).
+/// The vessel types shipped with sacmrl (Nomoto K, T from published manoeuvring data for ships
+/// of these sizes; the figures below are the ones used).
 ///
 /// - `coastal` (default): a ~106 m coaster (K 0.05 1/s, T 50 s at 6.17 m/s), turns ≈1.75°/s at
 ///   35° rudder: agile enough for encounters in a few kilometres.
