@@ -341,7 +341,6 @@ struct Minibatch {
     inputs: SequenceInputs,
     h0: Tensor,
     plan: ActingPlan,
-    n_entries: usize,
     action: Tensor,
     log_prob: Tensor,
     value: Tensor,
@@ -702,7 +701,6 @@ impl Learner {
             },
             h0: f(&h0, &[b, v, h]),
             plan: ActingPlan::new(len, &rows_flat, &row_active),
-            n_entries: entry_source.len(),
             action: i(&action, &[n]),
             log_prob: vector(&log_prob),
             value: vector(&value),
@@ -746,7 +744,7 @@ impl Learner {
         tch::no_grad(|| -> Result<(), LearnerError> {
             for ids in chunk_ids.chunks(self.config.minibatch_chunks) {
                 let mb = self.minibatch(batch, ids, None, None, max_len, true);
-                if mb.n_entries == 0 {
+                if mb.plan.n_entries() == 0 {
                     continue;
                 }
                 let net_out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
@@ -773,7 +771,7 @@ impl Learner {
         context: &BatchContext<'_>,
     ) -> Result<MinibatchLoss, LearnerError> {
         let out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
-        let n = mb.n_entries as i64;
+        let n = mb.plan.n_entries() as i64;
         let (lp, ent) = log_prob_and_entropy(&out.logits, &mb.action)?;
         let mask = Tensor::ones([n], (Kind::Float, self.device));
         let inner = inner_loss(
@@ -869,7 +867,7 @@ impl Learner {
                     true,
                 );
                 split(&mut seconds.batch);
-                if mb.n_entries == 0 {
+                if mb.plan.n_entries() == 0 {
                     continue; // no vessel acted in these chunks: nothing to learn
                 }
                 let loss = self.minibatch_loss(&mb, &context)?;
@@ -1372,7 +1370,9 @@ mod tests {
                 "the absent slot is left out"
             );
             assert_eq!(full.inputs.obs.size()[2], V as i64);
-            assert!(compact.n_entries > 0 && compact.n_entries == full.n_entries);
+            assert!(
+                compact.plan.n_entries() > 0 && compact.plan.n_entries() == full.plan.n_entries()
+            );
             let masked = learner.minibatch_loss(&compact, &context).unwrap();
             let (dense, dense_policy) = dense_loss(&learner, &batch, &full, &context);
             let (a, b) = (masked.total.double_value(&[]), dense.double_value(&[]));

@@ -519,17 +519,19 @@ impl PolicyNet {
         );
         let n_slots = n_envs * n_vessels;
         let n_rows = plan.rows.size()[0];
+        if plan.n_steps != n_steps {
+            return Err(ModelError::InputShape {
+                input: "plan",
+                expected: format!("a plan of S = {n_steps} steps"),
+                found: vec![plan.n_steps, n_rows],
+            });
+        }
         let expected = [
             ("h0", h0.size(), vec![n_envs, n_vessels, hidden]),
             (
                 "comm_mask",
                 inputs.comm_mask.size(),
                 vec![n_steps, n_envs, n_vessels, n_vessels],
-            ),
-            (
-                "plan.row_active",
-                plan.row_active.size(),
-                vec![n_steps, n_rows],
             ),
         ];
         for (input, found, expected) in expected {
@@ -813,8 +815,8 @@ impl PolicyNet {
 pub struct ActingPlan {
     /// `[R]` i64: the slots `b·V + v` that act at least once in the chunk, ascending.
     pub rows: Tensor,
-    /// `[S, R]` bool: row r acts at step t (where it does not, it keeps its state).
-    pub row_active: Tensor,
+    /// S, the steps the plan covers.
+    pub n_steps: i64,
     /// `[N]` i64: the acting entries `t·R + r`, ascending: the order of every output.
     pub entries: Tensor,
     passes: Vec<RunPass>,
@@ -927,7 +929,7 @@ impl ActingPlan {
         }
         Self {
             rows: Tensor::from_slice(rows),
-            row_active: Tensor::from_slice(row_active).view([n_steps as i64, n_rows as i64]),
+            n_steps: n_steps as i64,
             entries: Tensor::from_slice(&entries),
             passes,
             entry_output: Tensor::from_slice(&entry_output),

@@ -129,11 +129,6 @@ struct SimBench {
     episodes_finished: u64,
 }
 
-/// libtorch's intra-op thread count in this process.
-fn tch_threads() -> i32 {
-    sacmrl_learner::learner::torch_threads()
-}
-
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     let n = v.len();
@@ -210,7 +205,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 "minibatch_chunks": config.learner.minibatch_chunks,
                 "chunk_steps": config.worker.chunk_steps,
                 "device": format!("{:?}", learner.device()),
-                "torch_threads": tch_threads(),
+                "torch_threads": sacmrl_learner::learner::torch_threads(),
                 "lag": lag,
                 "phase_seconds": median_phases,
             });
