@@ -11,7 +11,7 @@ ARG DEBIAN_IMAGE=debian:bookworm-slim
 # ---- builder: compiles every service binary once; the three images copy from it ----
 FROM ${RUST_IMAGE} AS builder
 RUN apt-get update \
- && apt-get install -y --no-install-recommends g++ python3 python3-venv pkg-config \
+ && apt-get install -y --no-install-recommends g++ python3 python3-venv pkg-config fonts-dejavu-core \
  && rm -rf /var/lib/apt/lists/*
 # libtorch comes inside PyPI's torch wheel (tch 0.26 wants 2.13.0). --no-deps leaves out the
 # CUDA wheels (about 4 GB); the CUDA libraries of torch itself are removed so that tch links the
@@ -85,6 +85,8 @@ FROM runtime AS learner
 COPY --from=builder /out/libtorch/ /opt/libtorch/lib/
 ENV LD_LIBRARY_PATH=/opt/libtorch/lib
 COPY --from=builder /out/bin/sacmrl-learner /out/bin/sacmrl /usr/local/bin/
+# The one font the figures use (training curves, path diagrams): 0.7 MB, no fontconfig needed.
+COPY --from=builder /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf /usr/share/fonts/truetype/dejavu/
 RUN sacmrl-learner --version && sacmrl --version
 EXPOSE 50052 9102
 ENTRYPOINT ["sacmrl-learner"]

@@ -64,6 +64,7 @@ fn vessel(
         goal_radius_m: 60.0,
         is_policy,
         track: bent_track(start, goal, bend_m, 6.0, 5.0),
+        after_done: Vec::new(),
         events: Vec::new(),
     }
 }

@@ -105,6 +105,10 @@ pub struct VesselTrack {
     /// Driven by the learned policy (solid track) rather than scripted (dashed track).
     pub is_policy: bool,
     pub track: Vec<TrackPoint>,
+    /// Where the vessel went after it was done (reached its goal, collided, ...) in an env
+    /// whose done vessels keep their course: drawn lighter and dotted, from the last point of
+    /// `track` on, with a faint hull at its end. Empty when the vessel stopped or left.
+    pub after_done: Vec<TrackPoint>,
     pub events: Vec<EventMark>,
 }
 
@@ -269,6 +273,17 @@ fn validate(d: &PathDiagram) -> Result<(), RenderError> {
                 )));
             }
         }
+        for (i, p) in v.after_done.iter().enumerate() {
+            check_finite(
+                &format!("{what} after-done point {i}"),
+                &[
+                    ("t_s", p.t_s),
+                    ("x_m", p.x_m),
+                    ("y_m", p.y_m),
+                    ("heading_deg", p.heading_deg),
+                ],
+            )?;
+        }
         if let (Some(first), Some(last)) = (v.track.first(), v.track.last()) {
             let n_marks = (last.t_s - first.t_s) / d.time_mark_interval_s;
             if n_marks > MAX_TIME_MARKS_PER_VESSEL {
@@ -346,7 +361,7 @@ fn data_extent(d: &PathDiagram) -> Extent {
     for v in &d.vessels {
         e.include_circle(v.start_x_m, v.start_y_m, 0.0);
         e.include_circle(v.goal_x_m, v.goal_y_m, v.goal_radius_m);
-        for p in &v.track {
+        for p in v.track.iter().chain(&v.after_done) {
             e.include_circle(p.x_m, p.y_m, 0.0);
         }
         for ev in &v.events {
@@ -386,6 +401,7 @@ impl DistanceUnit {
 #[derive(Debug, Clone, PartialEq)]
 enum LegendSample {
     Track { colour: RGBColor, dashed: bool },
+    AfterDone,
     Obstacle,
     GoalArea,
     Hull,
@@ -520,6 +536,12 @@ fn legend_entries(d: &PathDiagram) -> Vec<(LegendSample, String)> {
                 dashed: !v.is_policy,
             },
             format!("{} ({role})", v.name),
+        ));
+    }
+    if d.vessels.iter().any(|v| !v.after_done.is_empty()) {
+        entries.push((
+            LegendSample::AfterDone,
+            "after done (kept course)".to_string(),
         ));
     }
     if !d.obstacles.is_empty() {
@@ -666,6 +688,12 @@ fn time_marks(track: &[TrackPoint], interval_s: f64) -> Vec<(u64, TrackPoint)> {
     marks
 }
 
+/// The colour blended 55 % toward white: the after-done runs.
+fn lighter(c: RGBColor) -> RGBColor {
+    let blend = |v: u8| (f64::from(v) + 0.55 * (255.0 - f64::from(v))).round() as u8;
+    RGBColor(blend(c.0), blend(c.1), blend(c.2))
+}
+
 /// Unit pixel vector (x right, y down) of a compass heading.
 fn heading_px(heading_deg: f64) -> (f64, f64) {
     let h = heading_deg.to_radians();
@@ -806,6 +834,31 @@ fn draw_path_diagram<DB: DrawingBackend>(
         }
         let centre = chart.backend_coord(&(v.goal_x_m, v.goal_y_m));
         draw_cross(root, centre, px(5.0, s), colour.stroke_width(stroke(2.0)))?;
+    }
+
+    // The runs after done first, so the tracks proper stay on top.
+    for (i, v) in d.vessels.iter().enumerate() {
+        let light = lighter(series_colour(i));
+        let points: Vec<(f64, f64)> = v
+            .track
+            .last()
+            .into_iter()
+            .chain(&v.after_done)
+            .map(|p| (p.x_m, p.y_m))
+            .collect();
+        if v.after_done.is_empty() || points.len() < 2 {
+            continue;
+        }
+        chart.draw_series(std::iter::once(DashedPathElement::new(
+            points,
+            px(3.0, s),
+            px(5.0, s),
+            light.stroke_width(stroke(2.0)),
+        )))?;
+        if let Some(end) = v.after_done.last() {
+            let at = chart.backend_coord(&(end.x_m, end.y_m));
+            draw_hull(root, at, end.heading_deg, light, s)?;
+        }
     }
 
     for (i, v) in d.vessels.iter().enumerate() {
@@ -1232,6 +1285,15 @@ fn draw_legend<DB: DrawingBackend>(
                 }
                 draw_hull(area, mid, 90.0, *colour, s)?;
             }
+            LegendSample::AfterDone => {
+                let grey = lighter(RGBColor(90, 90, 90));
+                area.draw(&DashedPathElement::new(
+                    vec![left, (entry.x_px + w, entry.y_px)],
+                    px(3.0, s),
+                    px(5.0, s),
+                    grey.stroke_width(px(2.0, s) as u32),
+                ))?;
+            }
             LegendSample::Obstacle => {
                 area.draw(&Circle::new(mid, px(9.0, s), OBSTACLE_FILL.filled()))?;
                 area.draw(&Circle::new(
@@ -1347,6 +1409,7 @@ mod tests {
                     goal_radius_m: 60.0,
                     is_policy: true,
                     track: straight_track((200.0, 200.0), crossing, 8.0, 10.0),
+                    after_done: Vec::new(),
                     events: vec![EventMark {
                         t_s: 120.0,
                         x_m: crossing.0,
@@ -1365,6 +1428,7 @@ mod tests {
                     goal_radius_m: 60.0,
                     is_policy: false,
                     track: straight_track((1800.0, 200.0), crossing, 8.0, 10.0),
+                    after_done: Vec::new(),
                     events: Vec::new(),
                 },
             ],
@@ -1463,6 +1527,45 @@ mod tests {
                 "svg lacks {text}: {texts:?}"
             );
         }
+    }
+
+    /// A vessel that kept its course after reaching its goal: the run after done is drawn in
+    /// the lighter colour (pixels of it halfway along), the legend names it, and the plot
+    /// grows to hold it.
+    #[test]
+    fn the_track_after_done_is_drawn_lighter_and_named_in_the_legend() {
+        let mut d = two_vessel_diagram();
+        let plain_extent = DiagramLayout::compute(&d, 1000).unwrap().extent;
+        let last = *d.vessels[1].track.last().unwrap();
+        // Bravo goes on north-west from the crossing point to (200, 1600), beyond the area.
+        d.vessels[1].after_done = straight_track((last.x_m, last.y_m), (200.0, 1600.0), 8.0, 10.0)
+            .into_iter()
+            .map(|p| TrackPoint {
+                t_s: p.t_s + last.t_s,
+                ..p
+            })
+            .collect();
+        let (layout, plot) = plot_pixels(&d, 1000);
+        assert!(layout.extent.y_max_m > plain_extent.y_max_m);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("after.png");
+        write_path_diagram_png(&d, &path, 1000).unwrap();
+        let image = image::open(&path).unwrap().to_rgb8();
+        let light = lighter(series_colour(1));
+        let mid = (0.5 * (last.x_m + 200.0), 0.5 * (last.y_m + 1600.0));
+        let (col, row) = to_pixel(&plot, mid.0, mid.1);
+        let near = (col - 12..=col + 12)
+            .flat_map(|c| (row - 12..=row + 12).map(move |r| (c, r)))
+            .filter(|&(c, r)| image.get_pixel(c, r).0 == [light.0, light.1, light.2])
+            .count();
+        assert!(near > 0, "no after-done pixels near ({col}, {row})");
+        let svg_path = dir.path().join("after.svg");
+        write_path_diagram_svg(&d, &svg_path, 1000).unwrap();
+        let texts = crate::style::svg_texts(&std::fs::read_to_string(&svg_path).unwrap());
+        assert!(
+            texts.iter().any(|t| t == "after done (kept course)"),
+            "{texts:?}"
+        );
     }
 
     #[test]

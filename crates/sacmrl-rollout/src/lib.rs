@@ -716,6 +716,7 @@ mod tests {
             generator: "water-area-a".into(),
             episodes_per_task: episodes,
             fixed_z: Default::default(),
+            scripted_controller: None,
         };
         let sched = Scheduler::new(config, &toml::Table::new(), env.clone(), 1).unwrap();
         let max_v = sched.max_vessels();

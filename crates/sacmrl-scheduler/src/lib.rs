@@ -38,7 +38,8 @@ pub enum SchedulerError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskConfig {
-    /// A generator of `sacmrl_sim::generators` (`water-area-a`, `high-risk`).
+    /// A generator of `sacmrl_sim::generators` (`water-area-a`, `high-risk`, `long-range`,
+    /// `mixed`).
     pub generator: String,
     /// K: episodes per meta-rollout on the same task (the recurrent state carries across them).
     /// Default 2.
@@ -47,6 +48,18 @@ pub struct TaskConfig {
     /// Dimensions of z held fixed, by name (see `sacmrl scenario generators`), values in [0,1].
     #[serde(default)]
     pub fixed_z: BTreeMap<String, f64>,
+    /// The controller of the generator's scripted vessels that steer (`goal-seeking`, the
+    /// default, or `vo`; `keep-course` also for `high-risk`): see
+    /// `sacmrl_sim::generators::configured`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scripted_controller: Option<sacmrl_sim::Controller>,
+}
+
+impl TaskConfig {
+    /// The configured generator.
+    pub fn generator(&self) -> Result<Box<dyn ScenarioGenerator>, SimError> {
+        generators::configured(&self.generator, self.scripted_controller)
+    }
 }
 
 fn default_episodes_per_task() -> u32 {
@@ -144,7 +157,7 @@ impl Scheduler {
         env: EnvConfig,
         seed: u64,
     ) -> Result<Self, SchedulerError> {
-        let generator = generators::by_name(&config.generator)?;
+        let generator = config.generator()?;
         if config.episodes_per_task == 0 {
             return Err(SchedulerError::Config {
                 field: "episodes_per_task".into(),
@@ -397,6 +410,7 @@ mod tests {
             generator: "water-area-a".into(),
             episodes_per_task: 2,
             fixed_z: fixed.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+            scripted_controller: None,
         };
         let sampler: toml::Table =
             toml::from_str(&format!("mode = \"{mode}\"\nbatch_size = 8")).unwrap();
@@ -437,6 +451,7 @@ mod tests {
             generator: "water-area-a".into(),
             episodes_per_task: 1,
             fixed_z: [("nope".to_string(), 0.1)].into(),
+            scripted_controller: None,
         };
         let err = Scheduler::new(config, &toml::Table::new(), EnvConfig::default(), 1)
             .unwrap_err()

@@ -97,6 +97,27 @@ pub struct ObservationConfig {
     /// Every feature is clipped to [−clip, clip]. Default 5.
     #[serde(default = "default_clip")]
     pub clip: f64,
+    /// Range rays to land: this many rays at equal angles around the vessel (the first dead
+    /// ahead, then clockwise), each the distance along the ray to the first obstacle edge as a
+    /// share of `land_ray_range_m` (1: no land within range). A bank of many overlapping circles
+    /// is seen whole this way, where the k nearest circles may all lie on one side. 0 (the
+    /// default) leaves them out; at most 64.
+    #[serde(default)]
+    pub land_rays: usize,
+    /// Length of the land rays. Default 2000 m.
+    #[serde(default = "default_land_ray_range_m")]
+    pub land_ray_range_m: f64,
+    /// The COLREGs role of own ship towards each observed vessel, by the Rules 13–15
+    /// classifier of `risk` with its default thresholds (risk of collision: DCPA ≤ 926 m, CPA
+    /// within 30 min): two features per vessel entry, `gives_way` (head-on, crossing with the
+    /// other to starboard, overtaking) and `stands_on` (crossing with the other to port, being
+    /// overtaken), both 0 without a risk of collision. Default false.
+    #[serde(default)]
+    pub colregs_roles: bool,
+}
+
+fn default_land_ray_range_m() -> f64 {
+    2000.0
 }
 
 fn default_nearest_vessels() -> usize {
@@ -131,6 +152,9 @@ impl Default for ObservationConfig {
             speed_scale_mps: default_speed_scale_mps(),
             time_scale_s: default_time_scale_s(),
             clip: default_clip(),
+            land_rays: 0,
+            land_ray_range_m: default_land_ray_range_m(),
+            colregs_roles: false,
         }
     }
 }
@@ -182,7 +206,16 @@ impl Default for PaperReward {
 ///   − step_penalty
 ///   + goal_bonus on reaching the goal
 ///   − vessel_collision_penalty / obstacle_collision_penalty / out_of_area_penalty
+///   − colregs_weight · Σ_j colregs violation toward vessel j   (off by default)
 /// ```
+///
+/// The COLREGs violation (Rules 13–17; `reward::colregs_violation`) toward a vessel within
+/// sensor range with which a risk of collision exists, classified by `risk::classify_geometry`
+/// after the step: where own ship must keep out of the way (head-on, crossing with the other to
+/// starboard, overtaking), turning to port (|r|/r_max of a port yaw rate), and in a crossing
+/// heading to pass ahead of the stand-on vessel (1); where own ship stands on (crossing with
+/// the other to port, being overtaken), any turn (|r|/r_max) while the other is farther than
+/// `colregs_stand_on_m` (Rule 17(a)(ii) and (b) allow action closer).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ShapedReward {
@@ -221,6 +254,17 @@ pub struct ShapedReward {
     /// Default 10.
     #[serde(default = "default_collision_penalty")]
     pub out_of_area_penalty: f64,
+    /// Weight of the COLREGs violation term. Default 0 (off).
+    #[serde(default)]
+    pub colregs_weight: f64,
+    /// Distance within which a stand-on vessel may act (Rule 17(a)(ii), (b)). Default 1852 m
+    /// (1 NM).
+    #[serde(default = "default_colregs_stand_on_m")]
+    pub colregs_stand_on_m: f64,
+}
+
+fn default_colregs_stand_on_m() -> f64 {
+    1852.0
 }
 
 fn one() -> f64 {
@@ -263,6 +307,8 @@ impl Default for ShapedReward {
             vessel_collision_penalty: default_collision_penalty(),
             obstacle_collision_penalty: default_collision_penalty(),
             out_of_area_penalty: default_collision_penalty(),
+            colregs_weight: 0.0,
+            colregs_stand_on_m: default_colregs_stand_on_m(),
         }
     }
 }
@@ -423,6 +469,14 @@ impl EnvConfig {
         positive("observation.speed_scale_mps", o.speed_scale_mps)?;
         positive("observation.time_scale_s", o.time_scale_s)?;
         positive("observation.clip", o.clip)?;
+        positive("observation.land_ray_range_m", o.land_ray_range_m)?;
+        if o.land_rays > 64 {
+            return Err(bad(
+                "observation.land_rays",
+                o.land_rays.to_string(),
+                "at most 64",
+            ));
+        }
         if o.nearest_vessels > 16 || o.nearest_obstacles > 16 {
             return Err(bad(
                 "observation.nearest_vessels/nearest_obstacles",
@@ -436,6 +490,8 @@ impl EnvConfig {
         let s = &self.reward.shaped;
         positive("reward.shaped.distance_scale_m", s.distance_scale_m)?;
         positive("reward.shaped.near_miss_distance_m", s.near_miss_distance_m)?;
+        non_negative("reward.shaped.colregs_weight", s.colregs_weight)?;
+        non_negative("reward.shaped.colregs_stand_on_m", s.colregs_stand_on_m)?;
         for (field, v) in [
             ("reward.shaped.progress_weight", s.progress_weight),
             ("reward.shaped.distance_weight", s.distance_weight),

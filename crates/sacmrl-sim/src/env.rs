@@ -43,10 +43,11 @@ use crate::collision::{in_domain_sc, segment_min_distance_sq};
 use crate::config::{DoneVessels, EnvConfig, RewardConfig, RewardPreset, VesselCollisionModel};
 use crate::error::{Result, SimError};
 use crate::obs::{
-    BOUNDARY_FEATURES, OBSTACLE_FEATURES, OWN_FEATURES, TopK, VESSEL_FEATURES, obs_dim,
+    BOUNDARY_FEATURES, OBSTACLE_FEATURES, OWN_FEATURES, ROLE_FEATURES, TopK, VESSEL_FEATURES,
+    obs_dim, ray_circle_m,
 };
-use crate::reward::{RewardInputs, StepEvent, step_reward_scaled};
-use crate::risk::cpa_relative;
+use crate::reward::{RewardInputs, StepEvent, colregs_violation, step_reward_scaled};
+use crate::risk::{ColregsThresholds, EncounterClass, classify_geometry, cpa_relative};
 use crate::scenario::{Controller, Scenario, WaterArea};
 use crate::units::{bearing_rad, deg_to_rad, fast_atan2, rad_to_deg, wrap_pi};
 use crate::vessel::{Dynamics, VesselBatch, VesselState};
@@ -205,6 +206,8 @@ struct Slot {
     y0: f64,
     event: StepEvent,
     near_miss: f64,
+    /// Σ of the step's COLREGs violations (only with `reward.shaped.colregs_weight` > 0).
+    colregs: f64,
     /// The rudder command of the current step.
     command_rad: f64,
 }
@@ -254,6 +257,7 @@ impl Slot {
             y0: 0.0,
             event: StepEvent::None,
             near_miss: 0.0,
+            colregs: 0.0,
             command_rad: 0.0,
         }
     }
@@ -338,6 +342,11 @@ pub struct BatchEnv {
     /// started (its route to the goal begins there; `vo` follows it). Kept out of `Slot`, whose
     /// layout the other controllers' hot loops are tuned for.
     vo_memory: Vec<VoMemory>,
+    /// Own ship's latched COLREGs role toward each other vessel, `[slot · max_vessels + other]`:
+    /// taken when a risk of collision first appears and kept until it is gone, so that a
+    /// give-way vessel's own starboard turn does not make her the stand-on one (`NoEncounter`:
+    /// none). Kept only where the reward or the observation uses it.
+    colregs_roles: Vec<EncounterClass>,
     route_start: Vec<(f64, f64)>,
     /// Scratch of the `vo` controller: buffers, the targets of one vessel, and per slot the
     /// course chosen for this step.
@@ -409,6 +418,7 @@ impl BatchEnv {
             has_vo: vec![false; n_envs],
             vo_episodes: 0,
             vo_memory: vec![VoMemory::default(); n],
+            colregs_roles: vec![EncounterClass::NoEncounter; n * max_vessels],
             route_start: vec![(0.0, 0.0); n],
             vo_scratch: VoScratch::default(),
             vo_targets: Vec::new(),
@@ -529,6 +539,8 @@ impl BatchEnv {
         for memory in &mut self.vo_memory[base..base + self.max_vessels] {
             memory.clear();
         }
+        let mv = self.max_vessels;
+        self.colregs_roles[base * mv..(base + mv) * mv].fill(EncounterClass::NoEncounter);
         // Initial separations count toward the minimum.
         let slots = &mut self.slots[base..base + nv];
         for a in 0..nv {
@@ -693,6 +705,7 @@ impl BatchEnv {
                 slot.y0 = slot.state.y_m;
                 slot.event = StepEvent::None;
                 slot.near_miss = 0.0;
+                slot.colregs = 0.0;
                 let active = slot.active();
                 if !(active || done.move_on) {
                     continue;
@@ -785,6 +798,13 @@ impl BatchEnv {
             &mut rw.term[..n],
             &mut rw.collision[..n],
         );
+        let rw_colregs = &mut rw.colregs[..n];
+        let colregs_weight = cfg.reward.shaped.colregs_weight;
+        let stand_on_m = cfg.reward.shaped.colregs_stand_on_m;
+        let range2 = cfg.observation.sensor_range_m * cfg.observation.sensor_range_m;
+        let colregs = ColregsThresholds::default();
+        let track_roles = colregs_weight > 0.0 || cfg.observation.colregs_roles;
+        let roles = &mut self.colregs_roles;
         for (e, all_slots) in self.slots.chunks_exact_mut(mv).enumerate() {
             if self.episode_over[e] {
                 continue;
@@ -862,6 +882,47 @@ impl BatchEnv {
                 }
             }
 
+            // 2b. COLREGs roles (latched) and violations (reward option), from the positions
+            //     after the step.
+            if track_roles {
+                for a in 0..nv {
+                    if !slots[a].active() || !slots[a].is_agent {
+                        continue;
+                    }
+                    let mut sum = 0.0;
+                    for b in 0..nv {
+                        let role = &mut roles[(base + a) * mv + b];
+                        let now = if b != a && (slots[b].active() || done.interact) {
+                            pair_encounter(&slots[a], &slots[b], range2, &colregs)
+                        } else {
+                            None
+                        };
+                        let Some(now) = now.filter(|p| p.class != EncounterClass::NoEncounter)
+                        else {
+                            *role = EncounterClass::NoEncounter;
+                            continue;
+                        };
+                        if *role == EncounterClass::NoEncounter {
+                            *role = now.class;
+                        }
+                        let r_max = slots[a].dynamics.max_yaw_rate_rad_per_s;
+                        let yaw_ratio = if r_max > 0.0 {
+                            slots[a].state.yaw_rate_rad_per_s / r_max
+                        } else {
+                            0.0
+                        };
+                        sum += colregs_violation(
+                            *role,
+                            yaw_ratio,
+                            now.crossing_ahead,
+                            now.distance_m,
+                            stand_on_m,
+                        );
+                    }
+                    slots[a].colregs = if colregs_weight > 0.0 { sum } else { 0.0 };
+                }
+            }
+
             // 3. Obstacles, area, goal: the events, and what the rewards need (computed for all
             //    episodes at once by `rewards`).
             let area = self.area[e];
@@ -920,7 +981,8 @@ impl BatchEnv {
                 rw_before[i] = slot.goal_distance_m;
                 rw_rudder[i] = rudder_ratio.abs();
                 rw_near[i] = slot.near_miss;
-                rw_term[i] = event_term[ev as usize];
+                rw_colregs[i] = slot.colregs;
+                rw_term[i] = event_term[ev as usize] - colregs_weight * slot.colregs;
                 rw_collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
         }
@@ -1074,6 +1136,19 @@ impl BatchEnv {
         let done = DoneRules::new(self.config.done_vessels);
         let own_end = OWN_FEATURES + BOUNDARY_FEATURES;
         let vessels_len = VESSEL_FEATURES * oc.nearest_vessels;
+        let obstacles_len = OBSTACLE_FEATURES * oc.nearest_obstacles;
+        let ray_range = oc.land_ray_range_m;
+        // Ray j's angle clockwise from the bow, as (sin, cos).
+        let ray_angles: Vec<(f64, f64)> = (0..oc.land_rays)
+            .map(|j| (std::f64::consts::TAU * j as f64 / oc.land_rays as f64).sin_cos())
+            .collect();
+        let mut near_land: Vec<[f64; 3]> = Vec::new();
+        let roles_len = if oc.colregs_roles {
+            ROLE_FEATURES * oc.nearest_vessels
+        } else {
+            0
+        };
+        let colregs = ColregsThresholds::default();
         let mut near = TopK::new(oc.nearest_vessels);
         let mut near_obs = TopK::new(oc.nearest_obstacles);
         let c = |x: f64| clamp_f32(x, -clip, clip);
@@ -1106,7 +1181,10 @@ impl BatchEnv {
                     continue;
                 }
                 let (own, rest) = o.split_at_mut(own_end);
-                let (vessel_part, obstacle_part) = rest.split_at_mut(vessels_len);
+                let (vessel_part, rest) = rest.split_at_mut(vessels_len);
+                let (obstacle_part, rest) = rest.split_at_mut(obstacles_len);
+                let (ray_part, role_part) = rest.split_at_mut(rest.len() - roles_len);
+                role_part.fill(0.0);
                 let own: &mut [f32; OWN_FEATURES + BOUNDARY_FEATURES] =
                     own.try_into().expect("own features");
                 let s = &me.state;
@@ -1157,6 +1235,17 @@ impl BatchEnv {
                     };
                     let (rvx, rvy) = (ux - vx, uy - vy);
                     let cpa = cpa_relative(px, py, rvx, rvy);
+                    if roles_len > 0 {
+                        // The latched role, else (before the first step) the current one.
+                        let latched = self.colregs_roles[(base + v) * mv + u as usize];
+                        let class = if latched == EncounterClass::NoEncounter {
+                            encounter_class(px, py, (sp, cp), (t.sin_psi, t.cos_psi), cpa, &colregs)
+                        } else {
+                            latched
+                        };
+                        role_part[ROLE_FEATURES * n] = f32::from(u8::from(class.gives_way()));
+                        role_part[ROLE_FEATURES * n + 1] = f32::from(u8::from(class.stands_on()));
+                    }
                     *f = [
                         1.0,
                         c((px * sp + py * cp) * d_scale),
@@ -1197,9 +1286,90 @@ impl BatchEnv {
                         c(edge_d * d_scale),
                     ];
                 }
+
+                if !ray_part.is_empty() {
+                    near_land.clear();
+                    for ob in obstacles {
+                        let (px, py) = (ob[0] - x, ob[1] - y);
+                        if norm(px, py) - ob[2] <= ray_range {
+                            near_land.push([px, py, ob[2]]);
+                        }
+                    }
+                    for (f, &(st, ct)) in ray_part.iter_mut().zip(&ray_angles) {
+                        // The ray's compass direction ψ + θ as a unit vector (east, north).
+                        let (dx, dy) = (sp * ct + cp * st, cp * ct - sp * st);
+                        let hit = near_land
+                            .iter()
+                            .map(|l| ray_circle_m(dx, dy, l[0], l[1], l[2]))
+                            .fold(ray_range, f64::min);
+                        *f = (hit / ray_range) as f32;
+                    }
+                }
             }
         }
     }
+}
+
+/// The encounter of vessel `a` with `b` now: own ship's class by Rules 13–15, whether her
+/// closest approach lies ahead of the other's bow, and the separation.
+#[derive(Debug, Clone, Copy)]
+struct PairEncounter {
+    class: EncounterClass,
+    crossing_ahead: bool,
+    distance_m: f64,
+}
+
+/// [`PairEncounter`] of `a` toward `b`; `None` beyond `range2` (the squared sensor range).
+fn pair_encounter(
+    a: &Slot,
+    b: &Slot,
+    range2: f64,
+    thresholds: &ColregsThresholds,
+) -> Option<PairEncounter> {
+    let (px, py) = (b.state.x_m - a.state.x_m, b.state.y_m - a.state.y_m);
+    let d2 = px * px + py * py;
+    if d2 > range2 {
+        return None;
+    }
+    let (sp, cp) = (a.state.sin_psi, a.state.cos_psi);
+    let (ts, tc) = (b.state.sin_psi, b.state.cos_psi);
+    let (ux, uy) = if b.active() {
+        (b.speed_mps * ts, b.speed_mps * tc)
+    } else {
+        (0.0, 0.0)
+    };
+    let (rvx, rvy) = (ux - a.speed_mps * sp, uy - a.speed_mps * cp);
+    let cpa = cpa_relative(px, py, rvx, rvy);
+    let class = encounter_class(px, py, (sp, cp), (ts, tc), cpa, thresholds);
+    // Own ship's position relative to the other at the CPA, along the other's heading.
+    let t = cpa.tcpa_s.max(0.0);
+    let (qx, qy) = (-(px + rvx * t), -(py + rvy * t));
+    Some(PairEncounter {
+        class,
+        crossing_ahead: qx * ts + qy * tc > 0.0,
+        distance_m: d2.sqrt(),
+    })
+}
+
+/// `risk::classify_geometry` from the relative position `(px, py)` of the other vessel and the
+/// (sin, cos) of both headings.
+#[inline]
+fn encounter_class(
+    px: f64,
+    py: f64,
+    (sp, cp): (f64, f64),
+    (ts, tc): (f64, f64),
+    cpa: crate::risk::Cpa,
+    thresholds: &ColregsThresholds,
+) -> EncounterClass {
+    // Relative bearings (clockwise from each bow) and the course difference.
+    classify_geometry(
+        rad_to_deg(fast_atan2(px * cp - py * sp, px * sp + py * cp)),
+        rad_to_deg(fast_atan2(-px * tc + py * ts, -px * ts - py * tc)),
+        rad_to_deg(fast_atan2(ts * cp - tc * sp, tc * cp + ts * sp)),
+        cpa,
+        thresholds,
+    )
 }
 
 /// The hot part of [`BatchEnv::step`]: dynamics of every moving vessel, then collisions,
@@ -1236,6 +1406,8 @@ struct RewardBatch {
     before: Vec<f64>,
     rudder_fraction: Vec<f64>,
     near_miss: Vec<f64>,
+    /// Σ of the step's COLREGs violations (for the scalar fix-up; `term` holds its share).
+    colregs: Vec<f64>,
     /// `event_term` of the step's event.
     term: Vec<f64>,
     /// All ones for collision events (vessel, obstacle, out of area).
@@ -1264,6 +1436,7 @@ impl RewardBatch {
             before: v(0.0),
             rudder_fraction: v(0.0),
             near_miss: v(0.0),
+            colregs: v(0.0),
             term: v(0.0),
             collision: vec![0; n],
             goal_d: v(0.0),
@@ -1320,6 +1493,7 @@ impl RewardBatch {
             heading_error_rad: heading_error,
             rudder_fraction: self.rudder_fraction[i],
             near_miss_sum: self.near_miss[i],
+            colregs_sum: self.colregs[i],
             event: ev,
         };
         step_reward_scaled(cfg, inv_scale, &inputs)
@@ -1855,6 +2029,114 @@ mod tests {
         assert!(!out.agent_active[1] && out.agent_active[0]);
     }
 
+    /// Land rays: heading east with an island 600 m south (radius 100 m), the starboard ray
+    /// (90° clockwise from the bow) meets its edge at 500 m; the others see no land.
+    #[test]
+    fn land_rays_see_the_island_on_the_starboard_side() {
+        let s = scenario(
+            vec![vessel("A", Controller::Policy, 0.0, 0.0, 90.0, 2000.0, 0.0)],
+            vec![Obstacle {
+                name: None,
+                x_m: 0.0,
+                y_m: -600.0,
+                radius_m: 100.0,
+            }],
+        );
+        let mut config = EnvConfig::default();
+        config.observation.land_rays = 4;
+        config.observation.land_ray_range_m = 2000.0;
+        let env = BatchEnv::new(config, 1, 1, s).unwrap();
+        let out = env.new_output();
+        let o = &out.obs[..env.obs_dim()];
+        let rays = &o[o.len() - 4..];
+        assert!((rays[1] - 0.25).abs() < 1e-6, "{rays:?}");
+        assert_eq!([rays[0], rays[2], rays[3]], [1.0, 1.0, 1.0], "{rays:?}");
+    }
+
+    /// COLREGs roles: heading north with a target dead ahead on the reciprocal course
+    /// (head-on: give way) and one coming from the port side on a collision course (crossing
+    /// with the other to port: stand on).
+    #[test]
+    fn colregs_roles_follow_rules_14_and_15() {
+        let s = scenario(
+            vec![
+                vessel("A", Controller::Policy, 0.0, 0.0, 0.0, 0.0, 4000.0),
+                vessel(
+                    "B",
+                    Controller::KeepCourse,
+                    0.0,
+                    2500.0,
+                    180.0,
+                    0.0,
+                    -4000.0,
+                ),
+                // Reaches (0, 1800) when A does (300 s at 6 m/s) from 1800 m to port.
+                vessel(
+                    "C",
+                    Controller::KeepCourse,
+                    -1800.0,
+                    1800.0,
+                    90.0,
+                    4000.0,
+                    1800.0,
+                ),
+            ],
+            vec![],
+        );
+        let mut config = EnvConfig::default();
+        config.observation.colregs_roles = true;
+        let env = BatchEnv::new(config, 1, 3, s).unwrap();
+        let out = env.new_output();
+        let o = &out.obs[..env.obs_dim()];
+        let roles = &o[o.len() - 6..];
+        // Sorted by distance: B (2500 m) then C (2546 m); the third entry is empty.
+        assert_eq!(roles, &[1.0, 0.0, 0.0, 1.0, 0.0, 0.0], "{roles:?}");
+    }
+
+    /// The COLREGs reward term: head-on at 2500 m, own ship (the policy vessel) turning to port
+    /// is charged, turning to starboard is not; with the weight 0 nothing changes.
+    #[test]
+    fn the_colregs_term_charges_a_port_turn_in_a_head_on_encounter() {
+        let s = scenario(
+            vec![
+                vessel("A", Controller::Policy, 0.0, 0.0, 0.0, 0.0, 4000.0),
+                vessel(
+                    "B",
+                    Controller::KeepCourse,
+                    0.0,
+                    2500.0,
+                    180.0,
+                    0.0,
+                    -4000.0,
+                ),
+            ],
+            vec![],
+        );
+        let rewards = |weight: f64, action: u8| -> f64 {
+            let mut config = EnvConfig::default();
+            config.reward.shaped.colregs_weight = weight;
+            let mut env = BatchEnv::new(config, 1, 2, s.clone()).unwrap();
+            let mut out = env.new_output();
+            let mut sum = 0.0;
+            for _ in 0..6 {
+                env.step(&[action, 2], &mut out, None).unwrap();
+                sum += f64::from(out.reward[0]);
+            }
+            sum
+        };
+        let (port, starboard) = (0u8, 4u8);
+        assert!(
+            rewards(1.0, port) < rewards(0.0, port) - 0.5,
+            "port turn charged"
+        );
+        assert_eq!(rewards(1.0, starboard), rewards(0.0, starboard));
+        assert_eq!(
+            rewards(0.0, 2),
+            rewards(1.0, 2),
+            "holding course is no violation"
+        );
+    }
+
     /// The rewards of all vessels at once equal `step_reward` of each, bit for bit: both
     /// presets, with and without the heading term, every event, and vessels exactly on their
     /// goal (the atan2 fix-up).
@@ -1878,6 +2160,7 @@ mod tests {
             let mut cfg = EnvConfig::default().reward;
             cfg.preset = preset;
             cfg.shaped.heading_weight = heading_weight;
+            cfg.shaped.colregs_weight = 0.3;
             let n = 37;
             let mut batch = RewardBatch::new(n, &cfg);
             let mut slots = vec![Slot::empty(); n];
@@ -1898,7 +2181,9 @@ mod tests {
                 batch.before[i] = (next() + 0.5) * 5000.0;
                 batch.rudder_fraction[i] = next().abs() * 2.0;
                 batch.near_miss[i] = next().abs();
-                batch.term[i] = batch.event_term[ev as usize];
+                batch.colregs[i] = if i % 3 == 0 { next().abs() } else { 0.0 };
+                batch.term[i] =
+                    batch.event_term[ev as usize] - cfg.shaped.colregs_weight * batch.colregs[i];
                 batch.collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
             batch.compute(&cfg, &slots);
@@ -1919,6 +2204,7 @@ mod tests {
                     },
                     rudder_fraction: batch.rudder_fraction[i],
                     near_miss_sum: batch.near_miss[i],
+                    colregs_sum: batch.colregs[i],
                     event: ev,
                 };
                 assert_eq!(

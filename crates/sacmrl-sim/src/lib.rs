@@ -22,6 +22,7 @@
 //! Non-goals: hydrodynamic hull models (MMG), wind, waves and currents; rendering (see
 //! `sacmrl-render`); file IO.
 
+pub mod canonical;
 pub mod collision;
 pub mod config;
 pub mod env;

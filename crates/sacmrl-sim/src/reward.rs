@@ -53,7 +53,36 @@ pub struct RewardInputs {
     pub rudder_fraction: f64,
     /// Σ over the other vessels of max(0, 1 − separation / near_miss_distance_m).
     pub near_miss_sum: f64,
+    /// Σ over the other vessels of [`colregs_violation`] (0 unless `colregs_weight` > 0).
+    pub colregs_sum: f64,
     pub event: StepEvent,
+}
+
+/// Own ship's COLREGs violation toward one vessel in one step (see `ShapedReward`): `class` is
+/// own ship's role after the step, `yaw_ratio` = r / r_max (positive to starboard),
+/// `crossing_ahead` whether own ship's closest approach lies ahead of the other's bow, and
+/// `distance_m` the separation.
+pub fn colregs_violation(
+    class: crate::risk::EncounterClass,
+    yaw_ratio: f64,
+    crossing_ahead: bool,
+    distance_m: f64,
+    stand_on_m: f64,
+) -> f64 {
+    use crate::risk::EncounterClass;
+    if class.gives_way() {
+        let port_turn = (-yaw_ratio).clamp(0.0, 1.0);
+        let ahead = if class == EncounterClass::CrossingGiveWay && crossing_ahead {
+            1.0
+        } else {
+            0.0
+        };
+        port_turn + ahead
+    } else if class.stands_on() && distance_m > stand_on_m {
+        yaw_ratio.abs().min(1.0)
+    } else {
+        0.0
+    }
 }
 
 /// One vessel's reward for one step.
@@ -92,13 +121,14 @@ pub(crate) fn step_reward_scaled(
                     - s.rudder_weight * i.rudder_fraction
                     - s.near_miss_weight * i.near_miss_sum
                     - s.step_penalty;
+            // The event term and the COLREGs term in one addend, as the batch computes them.
             r += match i.event {
                 StepEvent::None => 0.0,
                 StepEvent::GoalReached => s.goal_bonus,
                 StepEvent::VesselCollision => -s.vessel_collision_penalty,
                 StepEvent::ObstacleCollision => -s.obstacle_collision_penalty,
                 StepEvent::OutOfArea => -s.out_of_area_penalty,
-            };
+            } - s.colregs_weight * i.colregs_sum;
             r
         }
     }
@@ -116,6 +146,7 @@ mod tests {
             heading_error_rad: -0.5,
             rudder_fraction: 0.4,
             near_miss_sum: 0.25,
+            colregs_sum: 0.0,
             event,
         }
     }
@@ -152,6 +183,56 @@ mod tests {
         assert_eq!(step_reward(&paper(), &inputs(StepEvent::OutOfArea)), -102.5);
     }
 
+    #[test]
+    fn colregs_violations_by_rule() {
+        use crate::risk::EncounterClass as E;
+        // Giving way: a port turn and, in a crossing, heading ahead of the stand-on vessel.
+        assert_eq!(
+            colregs_violation(E::HeadOn, -0.5, false, 3000.0, 1852.0),
+            0.5
+        );
+        assert_eq!(
+            colregs_violation(E::HeadOn, 0.8, false, 3000.0, 1852.0),
+            0.0
+        );
+        assert_eq!(
+            colregs_violation(E::CrossingGiveWay, 0.3, true, 3000.0, 1852.0),
+            1.0
+        );
+        assert_eq!(
+            colregs_violation(E::CrossingGiveWay, -2.0, true, 900.0, 1852.0),
+            2.0
+        );
+        assert_eq!(
+            colregs_violation(E::Overtaking, 0.0, true, 3000.0, 1852.0),
+            0.0
+        );
+        // Standing on: any turn while farther than the action distance.
+        assert_eq!(
+            colregs_violation(E::CrossingStandOn, -0.4, false, 3000.0, 1852.0),
+            0.4
+        );
+        assert_eq!(
+            colregs_violation(E::BeingOvertaken, 0.4, false, 3000.0, 1852.0),
+            0.4
+        );
+        assert_eq!(
+            colregs_violation(E::CrossingStandOn, 0.9, false, 1000.0, 1852.0),
+            0.0
+        );
+        assert_eq!(
+            colregs_violation(E::NoEncounter, -1.0, true, 500.0, 1852.0),
+            0.0
+        );
+        // In the reward: the weight times the sum.
+        let mut cfg = RewardConfig::default();
+        let mut i = inputs(StepEvent::None);
+        let base = step_reward(&cfg, &i);
+        cfg.shaped.colregs_weight = 0.05;
+        i.colregs_sum = 2.0;
+        assert!((step_reward(&cfg, &i) - (base - 0.1)).abs() < 1e-12);
+    }
+
     /// Shaped, each term on its own with the others zeroed.
     #[test]
     fn shaped_terms_by_hand() {
@@ -168,6 +249,8 @@ mod tests {
             vessel_collision_penalty: 0.0,
             obstacle_collision_penalty: 0.0,
             out_of_area_penalty: 0.0,
+            colregs_weight: 0.0,
+            colregs_stand_on_m: 1852.0,
         };
         let cfg = |s: ShapedReward| RewardConfig {
             preset: RewardPreset::Shaped,

@@ -117,7 +117,9 @@ fn checkpoint_err(dir: &Path, message: impl Into<String>) -> TrainError {
 
 /// The checkpoint directory of a run directory (or the directory itself if it is one).
 pub fn checkpoint_dir(path: &Path) -> PathBuf {
-    if path.join(LEARNER_WEIGHTS).exists() {
+    // A policy-only checkpoint (the shipped `policies/*`: policy, config, manifest) counts too.
+    let policy_only = path.join(POLICY).exists() && !path.join(CHECKPOINT).is_dir();
+    if path.join(LEARNER_WEIGHTS).exists() || policy_only {
         path.to_path_buf()
     } else {
         path.join(CHECKPOINT)

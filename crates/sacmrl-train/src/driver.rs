@@ -28,6 +28,7 @@ use sacmrl_infer::PolicyWeights;
 use sacmrl_learner::learner::{Learner, UpdateStats};
 use sacmrl_rollout::MetaRollout;
 use sacmrl_scheduler::SchedulerState;
+use sacmrl_sim::generators::ScenarioGenerator;
 
 use crate::checkpoint::{self, CHECKPOINT, LEARNER_WEIGHTS, Manifest, TRAINING_CSV, io_err};
 use crate::figures::{CurvePoint, training_curves};
@@ -61,6 +62,67 @@ pub struct Progress {
     pub total_update_seconds: f64,
     pub total_wait_seconds: f64,
     pub stats: UpdateStats,
+    /// Per task family of a multi-family generator (`mixed`), in the generator's order; empty
+    /// for a single-family one.
+    pub families: Vec<FamilyProgress>,
+}
+
+/// The batch figures of one task family.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FamilyProgress {
+    pub family: String,
+    pub meta_rollouts: u64,
+    pub episodes: u64,
+    /// NaN where the batch had no task of the family.
+    pub collision_rate: f64,
+    pub success_rate: f64,
+}
+
+/// [`batch_progress`] per family of `generator` (empty for a single-family generator).
+pub fn family_progress(
+    batch: &[MetaRollout],
+    generator: &dyn ScenarioGenerator,
+) -> Vec<FamilyProgress> {
+    let families = generator.families();
+    if families.len() < 2 {
+        return Vec::new();
+    }
+    families
+        .into_iter()
+        .map(|family| {
+            let of: Vec<MetaRollout> = batch
+                .iter()
+                .filter(|m| generator.family(&m.z) == family)
+                .cloned()
+                .collect();
+            let (episodes, collision_rate, success_rate) = batch_progress(&of);
+            let none = of.is_empty();
+            FamilyProgress {
+                family: family.to_string(),
+                meta_rollouts: of.len() as u64,
+                episodes,
+                collision_rate: if none { f64::NAN } else { collision_rate },
+                success_rate: if none { f64::NAN } else { success_rate },
+            }
+        })
+        .collect()
+}
+
+/// `training.csv`'s header for a generator: [`CSV_HEADER`], then for a multi-family generator
+/// `episodes_F,collision_rate_F,success_rate_F` per family F (hyphens as underscores).
+pub fn csv_header(generator: &dyn ScenarioGenerator) -> String {
+    let mut header = CSV_HEADER.trim_end().to_string();
+    let families = generator.families();
+    if families.len() > 1 {
+        for f in families {
+            let f = f.replace('-', "_");
+            header.push_str(&format!(
+                ",episodes_{f},collision_rate_{f},success_rate_{f}"
+            ));
+        }
+    }
+    header.push('\n');
+    header
 }
 
 /// Receives progress (the CLI draws a progress bar from it; the learner service keeps its
@@ -160,8 +222,8 @@ pub const CSV_HEADER: &str = "update,policy_version,episodes,agent_steps,vessel_
 /// One row of `training.csv`.
 pub fn csv_row(p: &Progress) -> String {
     let s = &p.stats;
-    format!(
-        "{},{},{},{},{},{:.5},{:.5},{:.5},{:.4},{:.5},{:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.6},{:.6},{:.5},{:.1},{},{},{:.3},{:.4},{:.4},{:.4}\n",
+    let mut row = format!(
+        "{},{},{},{},{},{:.5},{:.5},{:.5},{:.4},{:.5},{:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.6},{:.6},{:.5},{:.1},{},{},{:.3},{:.4},{:.4},{:.4}",
         p.update,
         p.policy_version,
         p.episodes,
@@ -188,7 +250,24 @@ pub fn csv_row(p: &Progress) -> String {
         s.is_weight_mean,
         s.is_weight_truncated_share,
         s.seconds.total
-    )
+    );
+    for f in &p.families {
+        let rate = |r: f64| {
+            if r.is_finite() {
+                format!("{r:.5}")
+            } else {
+                String::new()
+            }
+        };
+        row.push_str(&format!(
+            ",{},{},{}",
+            f.episodes,
+            rate(f.collision_rate),
+            rate(f.success_rate)
+        ));
+    }
+    row.push('\n');
+    row
 }
 
 /// Opens `out_dir/training.csv` for appending (a new file gets the header first) after cutting
@@ -198,6 +277,7 @@ pub fn csv_row(p: &Progress) -> String {
 pub fn open_training_csv(
     out_dir: &Path,
     keep_updates: u64,
+    header: &str,
 ) -> Result<(std::fs::File, Vec<CurvePoint>), TrainError> {
     let path = out_dir.join(TRAINING_CSV);
     let mut curve = Vec::new();
@@ -220,7 +300,7 @@ pub fn open_training_csv(
         .open(&path)
         .map_err(|e| io_err(&path, e))?;
     if csv.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-        csv.write_all(CSV_HEADER.as_bytes())
+        csv.write_all(header.as_bytes())
             .map_err(|e| io_err(&path, e))?;
     }
     Ok((csv, curve))
@@ -242,6 +322,15 @@ fn cut_csv(text: &str, keep: u64, curve: &mut Vec<CurvePoint>) -> (String, usize
         col("collision_rate"),
         col("success_rate"),
     );
+    // Family columns: `collision_rate_F` and `success_rate_F`, in their order.
+    let families: Vec<(String, usize, Option<usize>)> = names
+        .iter()
+        .enumerate()
+        .filter_map(|(i, n)| {
+            let f = n.strip_prefix("collision_rate_")?;
+            Some((f.replace('_', "-"), i, col(&format!("success_rate_{f}"))))
+        })
+        .collect();
     let mut kept = format!("{header}\n");
     let mut dropped = 0;
     for line in lines {
@@ -259,11 +348,16 @@ fn cut_csv(text: &str, keep: u64, curve: &mut Vec<CurvePoint>) -> (String, usize
         if let (Some(episodes), Some(mean_return), Some(collision_rate), Some(success_rate)) =
             (num(cols.1), num(cols.2), num(cols.3), num(cols.4))
         {
+            let rate = |i: Option<usize>| num(i).unwrap_or(f64::NAN);
             curve.push(CurvePoint {
                 episodes,
                 mean_return,
                 collision_rate,
                 success_rate,
+                families: families
+                    .iter()
+                    .map(|(f, c, s)| (f.clone(), rate(Some(*c)), rate(*s)))
+                    .collect(),
             });
         }
     }
@@ -300,7 +394,12 @@ pub fn drive(
         ..manifest
     };
     let csv_path = out_dir.join(TRAINING_CSV);
-    let (mut csv, mut curve) = open_training_csv(out_dir, manifest.counters.updates)?;
+    let generator = config.task.generator()?;
+    let (mut csv, mut curve) = open_training_csv(
+        out_dir,
+        manifest.counters.updates,
+        &csv_header(generator.as_ref()),
+    )?;
     let checkpoint_dir = out_dir.join(CHECKPOINT);
     let started = Instant::now();
     let start_vessel_steps = manifest.counters.vessel_steps;
@@ -340,6 +439,7 @@ pub fn drive(
         let stats = learner.update(&batch, manifest.counters.updates as f64 / total as f64)?;
         manifest.counters.updates += 1;
         let (episodes, collision_rate, success_rate) = batch_progress(&batch);
+        let families = family_progress(&batch, generator.as_ref());
         manifest.counters.episodes += episodes;
         manifest.counters.agent_steps += batch.iter().map(|m| m.agent_steps).sum::<u64>();
         weights.publish(learner.weights()?, manifest.counters.updates)?;
@@ -364,6 +464,7 @@ pub fn drive(
             total_update_seconds,
             total_wait_seconds,
             stats,
+            families,
         };
         manifest.policy_version = last.policy_version;
         manifest.cem_round = last.cem_round;
@@ -392,7 +493,7 @@ pub fn drive(
             out_dir, config, learner, &manifest, &curve, scheduler, progress,
         )?;
     } else if !drawn {
-        training_curves(&curve, out_dir)?;
+        draw_curves(&curve, out_dir);
     }
     Ok(Driven {
         finished: manifest.counters.updates >= total,
@@ -402,6 +503,18 @@ pub fn drive(
         checkpoint_dir,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The training-curve figures. A figure that cannot be drawn (no font in a slim container, a
+/// full disk) is worth a warning, never a stopped training run: the checkpoint and
+/// `training.csv` hold everything the figure shows.
+fn draw_curves(curve: &[CurvePoint], out_dir: &Path) {
+    static WARNED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+    if let Err(error) = training_curves(curve, out_dir)
+        && !WARNED.swap(true, std::sync::atomic::Ordering::Relaxed)
+    {
+        tracing::warn!(%error, "training-curve figures not drawn (training goes on; warned once)");
+    }
 }
 
 /// A checkpoint (with the scheduler's state where it gives one) and the figures.
@@ -416,7 +529,7 @@ fn save(
 ) -> Result<(), TrainError> {
     let state = scheduler.state();
     let dir = checkpoint::write(out_dir, config, learner, manifest, state.as_ref())?;
-    training_curves(curve, out_dir)?;
+    draw_curves(curve, out_dir);
     tracing::debug!(
         update = manifest.counters.updates,
         version = manifest.policy_version,
@@ -442,6 +555,51 @@ mod tests {
     }
 
     #[test]
+    fn a_mixed_generator_gets_family_columns_that_read_back_as_curve_points() {
+        let mixed = sacmrl_sim::generators::by_name("mixed").unwrap();
+        let header = csv_header(mixed.as_ref());
+        assert!(header.starts_with(CSV_HEADER.trim_end()));
+        assert!(
+            header
+                .trim_end()
+                .ends_with("episodes_high_risk,collision_rate_high_risk,success_rate_high_risk"),
+            "{header}"
+        );
+        let plain = sacmrl_sim::generators::by_name("high-risk").unwrap();
+        assert_eq!(csv_header(plain.as_ref()), CSV_HEADER);
+        let family = |name: &str, episodes, c, s| FamilyProgress {
+            family: name.into(),
+            meta_rollouts: episodes / 2,
+            episodes,
+            collision_rate: c,
+            success_rate: s,
+        };
+        let p = Progress {
+            update: 1,
+            episodes: 32,
+            families: vec![
+                family("water-area-a", 20, 0.1, 0.9),
+                family("long-range", 12, 0.5, 0.25),
+                family("high-risk", 0, f64::NAN, f64::NAN),
+            ],
+            ..Progress::default()
+        };
+        let row = csv_row(&p);
+        assert_eq!(
+            row.split(',').count(),
+            header.split(',').count(),
+            "{header}{row}"
+        );
+        assert!(row.trim_end().ends_with(",0,,"), "{row}");
+        let mut curve = Vec::new();
+        cut_csv(&format!("{header}{row}"), 10, &mut curve);
+        let f = &curve[0].families;
+        assert_eq!(f.len(), 3);
+        assert_eq!((f[1].0.as_str(), f[1].1, f[1].2), ("long-range", 0.5, 0.25));
+        assert!(f[2].1.is_nan() && f[2].0 == "high-risk");
+    }
+
+    #[test]
     fn the_csv_is_cut_back_to_the_checkpoint_and_read_as_curve_points() {
         let text = format!("{CSV_HEADER}{}{}{}", row(1, 16), row(2, 32), row(3, 48));
         let mut curve = Vec::new();
@@ -455,13 +613,15 @@ mod tests {
                     episodes: 16.0,
                     mean_return: -1.0,
                     collision_rate: 0.25,
-                    success_rate: 0.5
+                    success_rate: 0.5,
+                    families: Vec::new(),
                 },
                 CurvePoint {
                     episodes: 32.0,
                     mean_return: -2.0,
                     collision_rate: 0.25,
-                    success_rate: 0.5
+                    success_rate: 0.5,
+                    families: Vec::new(),
                 },
             ]
         );
@@ -477,12 +637,12 @@ mod tests {
     #[test]
     fn opening_the_csv_writes_the_header_once_and_cuts_in_place() {
         let dir = tempfile::tempdir().unwrap();
-        let (mut f, curve) = open_training_csv(dir.path(), 0).unwrap();
+        let (mut f, curve) = open_training_csv(dir.path(), 0, CSV_HEADER).unwrap();
         assert!(curve.is_empty());
         f.write_all(row(1, 16).as_bytes()).unwrap();
         f.write_all(row(2, 32).as_bytes()).unwrap();
         drop(f);
-        let (_, curve) = open_training_csv(dir.path(), 1).unwrap();
+        let (_, curve) = open_training_csv(dir.path(), 1, CSV_HEADER).unwrap();
         assert_eq!(curve.len(), 1);
         let text = std::fs::read_to_string(dir.path().join(TRAINING_CSV)).unwrap();
         assert_eq!(text, format!("{CSV_HEADER}{}", row(1, 16)));

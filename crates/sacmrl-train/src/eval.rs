@@ -2,6 +2,7 @@
 //! a fixed set of maps; collision counts, success rate, returns, separations.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
@@ -15,6 +16,7 @@ use sacmrl_sim::generators;
 use sacmrl_sim::{Controller, EnvConfig, Outcome, Scenario};
 
 use crate::TrainError;
+use crate::config::TrainConfig;
 
 /// Who steers the `policy` vessels during evaluation.
 #[derive(Debug, Clone)]
@@ -34,6 +36,68 @@ impl EvalController {
             Self::Scripted(c) => c.name().to_string(),
         }
     }
+}
+
+/// A trained policy as `--checkpoint PATH` names it: a run directory, a checkpoint directory or
+/// a policy file (`.sacmrlw`). What `sacmrl eval`, `sacmrl simulate` and `sacmrl eval suite`
+/// load.
+#[derive(Debug, Clone)]
+pub struct CheckpointPolicy {
+    pub weights: PolicyWeights,
+    /// The training config of a run or checkpoint directory; `None` for a bare weights file.
+    pub config: Option<TrainConfig>,
+}
+
+impl CheckpointPolicy {
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let weights = crate::checkpoint::read_weights(path)?;
+        let config = if path.is_file() {
+            None
+        } else {
+            Some(crate::checkpoint::read_config(path)?)
+        };
+        Ok(Self { weights, config })
+    }
+
+    /// The env the policy was trained in (the checkpoint's), or the built-in defaults for a
+    /// bare weights file.
+    pub fn env(&self) -> EnvConfig {
+        self.config
+            .as_ref()
+            .map(|c| c.env.clone())
+            .unwrap_or_default()
+    }
+
+    /// The worker's communication range of the run; a bare weights file carries no worker
+    /// config, so it gets the documented default.
+    pub fn comm_range_m(&self) -> f64 {
+        self.config
+            .as_ref()
+            .map(|c| c.worker.comm_range_m)
+            .unwrap_or_else(|| sacmrl_rollout::WorkerConfig::default().comm_range_m)
+    }
+
+    pub fn controller(&self, selection: ActionSelection) -> EvalController {
+        EvalController::Policy {
+            weights: Box::new(self.weights.clone()),
+            comm_range_m: self.comm_range_m(),
+            selection,
+        }
+    }
+}
+
+/// Checks that `env` gives the observation size the policy was trained for (a different
+/// observation config would feed the network the wrong features).
+pub fn check_policy_env(weights: &PolicyWeights, env: &EnvConfig) -> Result<(), TrainError> {
+    let (expected, given) = (weights.config.obs_dim, env.obs_dim());
+    if expected != given {
+        return Err(TrainError::Invalid(format!(
+            "the policy (v{}) takes {expected} observation features but the env config gives {given}: \
+             its [observation] settings differ from the ones the policy was trained with",
+            weights.policy_version
+        )));
+    }
+    Ok(())
 }
 
 /// The figures of an evaluation. Counts are over policy vessels (vessel-episodes).
@@ -105,6 +169,9 @@ pub fn evaluate(
     controller: &EvalController,
     seed: u64,
 ) -> Result<(EvalReport, Vec<EpisodeRecord>), TrainError> {
+    if let EvalController::Policy { weights, .. } = controller {
+        check_policy_env(weights, env)?;
+    }
     let mut records = Vec::with_capacity(maps.len());
     for (k, map) in maps.iter().enumerate() {
         let record = match controller {

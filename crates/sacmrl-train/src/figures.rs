@@ -15,19 +15,24 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
         .enumerate()
         .map(|(v, spec)| {
             let mut track = Vec::new();
+            let mut after_done = Vec::new();
             let mut events = Vec::new();
             let mut done = false;
             for f in &record.frames {
                 let view = &f.vessels[v];
-                if done {
-                    break;
-                }
-                track.push(TrackPoint {
+                let point = TrackPoint {
                     t_s: f.t_s,
                     x_m: view.x_m,
                     y_m: view.y_m,
                     heading_deg: view.heading_deg,
-                });
+                };
+                if done {
+                    // Done vessels that keep their course (`done_vessels = "keep-course"`)
+                    // go on moving; removed and held ones stay where they finished.
+                    after_done.push(point);
+                    continue;
+                }
+                track.push(point);
                 if let VesselStatus::Done(o) = view.status {
                     done = true;
                     let kind = match o {
@@ -52,6 +57,13 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
                     }
                 }
             }
+            let end = track.last().copied();
+            let moved = after_done.iter().any(|p: &TrackPoint| {
+                end.is_some_and(|e| (p.x_m - e.x_m).hypot(p.y_m - e.y_m) > 1.0)
+            });
+            if !moved {
+                after_done.clear();
+            }
             VesselTrack {
                 name: spec.name.clone(),
                 goal_name: spec.goal_label(),
@@ -63,6 +75,7 @@ pub fn path_diagram(record: &EpisodeRecord, title: &str) -> PathDiagram {
                 is_policy: spec.controller == Controller::Policy
                     && record.controller_override.is_none(),
                 track,
+                after_done,
                 events,
             }
         })
@@ -112,13 +125,17 @@ fn obstacle_circles(obstacles: &[sacmrl_sim::scenario::Obstacle]) -> Vec<Obstacl
 }
 
 /// One point of the training curves: a row of `training.csv`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct CurvePoint {
     /// Episodes so far (the x axis).
     pub episodes: f64,
     pub mean_return: f64,
     pub collision_rate: f64,
     pub success_rate: f64,
+    /// Per task family of a multi-family generator (`mixed`), in the generator's order:
+    /// (family, collision rate, success rate) of the update's batch; NaN rates where the batch
+    /// had no task of the family. Empty for a single-family generator.
+    pub families: Vec<(String, f64, f64)>,
 }
 
 impl From<&crate::Progress> for CurvePoint {
@@ -128,11 +145,17 @@ impl From<&crate::Progress> for CurvePoint {
             mean_return: p.mean_return,
             collision_rate: p.collision_rate,
             success_rate: p.success_rate,
+            families: p
+                .families
+                .iter()
+                .map(|f| (f.family.clone(), f.collision_rate, f.success_rate))
+                .collect(),
         }
     }
 }
 
-/// The figure files [`training_curves`] writes into a run directory.
+/// The figure files [`training_curves`] writes into a run directory (`families.png/svg` only
+/// for a multi-family generator).
 pub const TRAINING_CURVE_FILES: [&str; 4] = [
     "training.png",
     "training.svg",
@@ -141,8 +164,9 @@ pub const TRAINING_CURVE_FILES: [&str; 4] = [
 ];
 
 /// Fig. 4-style curves of a run: `training.png/svg` (mean meta-rollout return per update with a
-/// moving average and ±1 std band) and `collision_rate.png/svg` (collision and success rates).
-/// Each file is drawn under a temporary name and renamed into place, so a reader never sees a
+/// moving average and ±1 std band), `collision_rate.png/svg` (collision and success rates) and,
+/// for a multi-family generator, `families.png/svg` (collision and success rate per family,
+/// moving averages over the updates whose batch had a task of the family). Each file is drawn under a temporary name and renamed into place, so a reader never sees a
 /// half-written figure. Fewer than two points draw nothing.
 pub fn training_curves(
     points: &[CurvePoint],
@@ -199,10 +223,44 @@ pub fn training_curves(
             },
         ],
     };
-    for (chart, stem) in [
+    let family_names: Vec<String> = points
+        .last()
+        .map(|p| p.families.iter().map(|f| f.0.clone()).collect())
+        .unwrap_or_default();
+    let mut family_series = Vec::new();
+    for (k, name) in family_names.iter().enumerate() {
+        let pick = |rate: fn(&(String, f64, f64)) -> f64| -> Vec<(f64, f64)> {
+            points
+                .iter()
+                .filter_map(|p| p.families.get(k).map(|f| (p.episodes, rate(f))))
+                .filter(|(_, r)| r.is_finite())
+                .collect()
+        };
+        for (what, series) in [("collision", pick(|f| f.1)), ("success", pick(|f| f.2))] {
+            if series.len() >= 2 {
+                let w = (series.len() / 10).clamp(1, 50);
+                family_series.push(Series {
+                    name: format!("{name} {what}"),
+                    points: moving_average(&series, w),
+                    band: None,
+                });
+            }
+        }
+    }
+    let families_chart = LineChart {
+        title: "collision and success rate per task family".into(),
+        x_label: "episodes".into(),
+        y_label: "share of the family's episodes".into(),
+        series: family_series,
+    };
+    let mut charts = vec![
         (&returns_chart, "training"),
         (&rates_chart, "collision_rate"),
-    ] {
+    ];
+    if !families_chart.series.is_empty() {
+        charts.push((&families_chart, "families"));
+    }
+    for (chart, stem) in charts {
         for ext in ["png", "svg"] {
             // The temporary name keeps the extension: the PNG encoder goes by it.
             let tmp = out_dir.join(format!(".{stem}.tmp.{ext}"));
@@ -227,5 +285,68 @@ mod tests {
         assert_eq!(obstacle_group_label("west breakwater 3"), "west breakwater");
         assert_eq!(obstacle_group_label("bank 2.11"), "bank 2");
         assert_eq!(obstacle_group_label("rock"), "rock");
+    }
+
+    /// Two goal-seeking vessels far apart, A with a 1 km route, B with a 4 km one: A is done
+    /// long before the episode ends. With `done_vessels = "keep-course"` its diagram track
+    /// stops at the goal and the rest of its run (on past the goal) is the after-done part;
+    /// a removed vessel has none.
+    #[test]
+    fn a_vessel_that_keeps_moving_after_it_is_done_gets_its_after_done_track() {
+        use sacmrl_sim::config::DoneVessels;
+        use sacmrl_sim::episode::{amidships, run_episode};
+        use sacmrl_sim::scenario::{Scenario, VesselSpec, WaterArea};
+        use sacmrl_sim::{Controller, EnvConfig};
+        let vessel = |name: &str, x_m: f64, goal_y_m: f64| VesselSpec {
+            name: name.into(),
+            vessel_type: "coastal".into(),
+            controller: Controller::Policy,
+            x_m,
+            y_m: 0.0,
+            heading_deg: 0.0,
+            speed_mps: None,
+            goal_x_m: x_m,
+            goal_y_m,
+            goal_name: None,
+            goal_radius_m: 150.0,
+        };
+        let scenario = std::sync::Arc::new(Scenario {
+            name: "two routes".into(),
+            description: String::new(),
+            max_duration_s: None,
+            area: WaterArea {
+                x_min_m: -1000.0,
+                x_max_m: 4000.0,
+                y_min_m: -1000.0,
+                y_max_m: 6000.0,
+            },
+            obstacles: Vec::new(),
+            vessels: vec![vessel("A", 0.0, 1000.0), vessel("B", 3000.0, 4000.0)],
+        });
+        let diagram = |done_vessels| {
+            let env = EnvConfig {
+                done_vessels,
+                ..EnvConfig::default()
+            };
+            let rec = run_episode(
+                &env,
+                scenario.clone(),
+                Some(Controller::GoalSeeking),
+                &mut amidships,
+            )
+            .unwrap();
+            super::path_diagram(&rec, "t")
+        };
+        let keep = diagram(DoneVessels::KeepCourse);
+        let a = &keep.vessels[0];
+        let end = a.track.last().unwrap();
+        assert!((850.0..850.0 + 6.17 * 5.0).contains(&end.y_m), "{end:?}");
+        let last = a.after_done.last().unwrap();
+        // B needs about 3850 / 6.17 = 624 s; A sails on north for the ~460 s after its goal.
+        assert!(last.y_m > end.y_m + 2000.0, "{last:?}");
+        assert!(keep.vessels[1].after_done.is_empty());
+        let removed = diagram(DoneVessels::Remove);
+        assert!(removed.vessels[0].after_done.is_empty());
+        assert_eq!(removed.vessels[0].track, keep.vessels[0].track);
     }
 }

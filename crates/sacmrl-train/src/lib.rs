@@ -22,11 +22,13 @@ pub mod config;
 pub mod driver;
 pub mod eval;
 pub mod figures;
+pub mod suite;
 pub mod trainer;
 
 pub use config::{BuildLearner, TrainConfig};
 pub use driver::{Progress, ProgressSink};
-pub use eval::{EvalController, EvalReport, evaluate, generate_maps};
+pub use eval::{CheckpointPolicy, EvalController, EvalReport, evaluate, generate_maps};
+pub use suite::{Family, FamilyMetrics, SuiteEntry, SuiteReport, run_suite};
 pub use trainer::{TrainOutcome, train};
 
 /// Errors of training and evaluation.

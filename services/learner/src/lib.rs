@@ -98,7 +98,7 @@ pub const MAX_TRAJECTORY_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
 
 /// The limits a pushed meta-rollout is held to, from the config.
 pub fn expectations(config: &TrainConfig) -> anyhow::Result<sacmrl_proto::Expect> {
-    let generator = sacmrl_sim::generators::by_name(&config.task.generator)?;
+    let generator = config.task.generator()?;
     let steps = config.task.episodes_per_task as usize * config.env.max_steps as usize;
     let chunk = config.worker.chunk_steps;
     Ok(sacmrl_proto::Expect {

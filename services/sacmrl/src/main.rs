@@ -12,6 +12,7 @@ mod cluster;
 mod files;
 mod scenario_cmd;
 mod simulate;
+mod suite_cmd;
 mod train_cmd;
 
 use std::process::ExitCode;
@@ -38,7 +39,8 @@ enum Command {
     Scenario(scenario_cmd::ScenarioCommand),
     /// Train a policy (SACMRL or an ablation, per config) and evaluate it.
     Train(train_cmd::TrainArgs),
-    /// Evaluate a policy or a scripted controller on fixed or random maps.
+    /// Evaluate a policy or a scripted controller on fixed or random maps; `eval suite` runs
+    /// every evaluation family for several controllers side by side.
     Eval(train_cmd::EvalArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]

@@ -6,10 +6,13 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use sacmrl_rollout::PolicyChooser;
 use sacmrl_sim::env::VesselStatus;
 use sacmrl_sim::episode::{EpisodeRecord, amidships, run_episode};
 use sacmrl_sim::risk::{ColregsThresholds, EncounterClass, Kinematics, classify_encounter, cpa};
 use sacmrl_sim::{Controller, Scenario};
+use sacmrl_train::CheckpointPolicy;
+use sacmrl_train::eval::check_policy_env;
 use serde::Serialize;
 
 use crate::files;
@@ -20,14 +23,24 @@ pub struct SimulateArgs {
     /// Scenario file (TOML).
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Seed recorded with the run (scripted controllers are deterministic; policies sample).
+    /// Seed of the policy's action draws (scripted controllers and the simulator are
+    /// deterministic: for them it is only recorded).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Controller that replaces the scenario's `policy` vessels: goal-seeking, vo (COLREGs
-    /// velocity obstacles, docs/controllers.md) or keep-course.
-    #[arg(long, default_value = "goal-seeking")]
-    pub controller: String,
-    /// Env config (time step, collision model, reward...); default: built-in defaults.
+    /// Who steers the scenario's `policy` vessels: policy (the trained policy of
+    /// --checkpoint), goal-seeking, vo (COLREGs velocity obstacles, docs/controllers.md) or
+    /// keep-course. Default: policy with --checkpoint, else goal-seeking.
+    #[arg(long)]
+    pub controller: Option<String>,
+    /// The trained policy: a run directory, checkpoint directory or policy file (.sacmrlw),
+    /// as for `sacmrl eval --checkpoint`.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// With a policy: take the most likely action instead of sampling (seeded by --seed).
+    #[arg(long, requires = "checkpoint")]
+    pub greedy: bool,
+    /// Env config (time step, collision model, reward...): the fields it sets override the
+    /// checkpoint's env (tables merged key by key), else the built-in defaults.
     #[arg(long)]
     pub env_config: Option<PathBuf>,
     /// Output directory (created).
@@ -54,6 +67,10 @@ struct SimulateSummary<'a> {
     scenario_file: String,
     seed: u64,
     controller: &'a str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    checkpoint: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    action_selection: Option<sacmrl_rollout::ActionSelection>,
     steps: u32,
     duration_s: f64,
     success: bool,
@@ -131,14 +148,22 @@ pub fn trajectory_csv(record: &EpisodeRecord) -> String {
     csv
 }
 
+/// Who drove a simulated episode, for summary.json.
+pub struct Driver<'a> {
+    pub controller: &'a str,
+    pub checkpoint: Option<&'a Path>,
+    pub selection: Option<sacmrl_rollout::ActionSelection>,
+}
+
 /// Writes trajectory.csv, summary.json, path.png and path.svg into `out`.
 pub fn write_outputs(
     record: &EpisodeRecord,
     scenario_file: &Path,
     seed: u64,
-    controller: &str,
+    driver: &Driver<'_>,
     out: &Path,
 ) -> Result<()> {
+    let controller = driver.controller;
     files::create_dir(out)?;
     files::write_atomic(
         &out.join("trajectory.csv"),
@@ -149,6 +174,8 @@ pub fn write_outputs(
         scenario_file: scenario_file.display().to_string(),
         seed,
         controller,
+        checkpoint: driver.checkpoint.map(|p| p.display().to_string()),
+        action_selection: driver.selection,
         steps: record.summary.steps,
         duration_s: record.summary.duration_s,
         success: record.summary.success(),
@@ -168,20 +195,47 @@ pub fn write_outputs(
 }
 
 pub fn run(args: SimulateArgs) -> Result<()> {
-    let env = files::load_env_config(args.env_config.as_deref())?;
-    let scenario: Scenario = files::load_scenario(&args.scenario, &env)?;
-    let controller = Controller::parse(&args.controller)?;
-    if controller == Controller::Policy {
-        bail!(
-            "`--controller policy` needs a trained policy: use `sacmrl eval --checkpoint PATH --scenario FILE`"
-        );
-    }
-    let record = run_episode(&env, Arc::new(scenario), Some(controller), &mut amidships)?;
+    let controller = match (&args.controller, &args.checkpoint) {
+        (Some(name), _) => Controller::parse(name)?,
+        (None, Some(_)) => Controller::Policy,
+        (None, None) => Controller::GoalSeeking,
+    };
+    let (record, label, selection) = match (controller, &args.checkpoint) {
+        (Controller::Policy, None) => bail!(
+            "`--controller policy` needs a trained policy: give --checkpoint PATH (a run directory, checkpoint directory or .sacmrlw file)"
+        ),
+        (Controller::Policy, Some(ck)) => {
+            let selection = crate::train_cmd::selection(args.greedy);
+            let policy = CheckpointPolicy::load(ck)
+                .with_context(|| format!("loading the policy of `{}`", ck.display()))?;
+            let env = files::env_with_overrides(&policy.env(), args.env_config.as_deref())?;
+            check_policy_env(&policy.weights, &env)?;
+            let scenario: Scenario = files::load_scenario(&args.scenario, &env)?;
+            let mut chooser =
+                PolicyChooser::new(&policy.weights, selection, policy.comm_range_m(), args.seed)?;
+            let record = run_episode(&env, Arc::new(scenario), None, &mut chooser)?;
+            (record, policy.controller(selection).name(), Some(selection))
+        }
+        (c, Some(_)) => bail!(
+            "--checkpoint goes with `--controller policy`, not `--controller {}`",
+            c.name()
+        ),
+        (c, None) => {
+            let env = files::load_env_config(args.env_config.as_deref())?;
+            let scenario: Scenario = files::load_scenario(&args.scenario, &env)?;
+            let record = run_episode(&env, Arc::new(scenario), Some(c), &mut amidships)?;
+            (record, c.name().to_string(), None)
+        }
+    };
     write_outputs(
         &record,
         &args.scenario,
         args.seed,
-        controller.name(),
+        &Driver {
+            controller: &label,
+            checkpoint: args.checkpoint.as_deref(),
+            selection,
+        },
         &args.out,
     )?;
     let s = &record.summary;

@@ -12,7 +12,8 @@ use sacmrl_rollout::ActionSelection;
 use sacmrl_sim::{Controller, EnvConfig, Scenario};
 use sacmrl_train::trainer::{checkpoint_config, checkpoint_weights};
 use sacmrl_train::{
-    BuildLearner as _, EvalController, EvalReport, TrainConfig, evaluate, generate_maps, train,
+    BuildLearner as _, CheckpointPolicy, EvalController, EvalReport, TrainConfig, evaluate,
+    generate_maps, train,
 };
 
 use crate::files;
@@ -49,7 +50,10 @@ pub struct TrainArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct EvalArgs {
+    #[command(subcommand)]
+    pub command: Option<EvalCommand>,
     /// A run directory, checkpoint directory or policy file (.sacmrlw).
     #[arg(long, conflicts_with = "controller")]
     pub checkpoint: Option<PathBuf>,
@@ -73,7 +77,8 @@ pub struct EvalArgs {
     /// z dimensions held fixed, e.g. `vessels=0.0,obstacles=0.0`.
     #[arg(long, value_delimiter = ',')]
     pub fixed_z: Vec<String>,
-    /// Env config (default: the checkpoint's, else the built-in defaults).
+    /// Env config: the fields it sets override the checkpoint's env (tables merged key by
+    /// key), else the built-in defaults.
     #[arg(long)]
     pub env_config: Option<PathBuf>,
     /// Take the most likely action instead of sampling (seeded) from the policy.
@@ -85,9 +90,20 @@ pub struct EvalArgs {
     /// Path diagrams to write (with --out).
     #[arg(long, default_value_t = 3)]
     pub diagrams: usize,
+    /// Also write each map's trajectory.csv (as `sacmrl simulate` does) to OUT/maps/NNN/.
+    #[arg(long, requires = "out")]
+    pub trajectories: bool,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum EvalCommand {
+    /// Every evaluation family (high-risk, Water Area A and B, the training crossing, the
+    /// canonical COLREGs encounters, empty sea) for one or more controllers side by side:
+    /// suite.json, suite.md and path diagrams (docs/evaluation.md).
+    Suite(crate::suite_cmd::SuiteArgs),
 }
 
 fn parse_fixed_z(items: &[String]) -> Result<BTreeMap<String, f64>> {
@@ -114,14 +130,26 @@ fn bar(total: u64) -> ProgressBar {
     pb
 }
 
-/// Writes eval.json and the first `diagrams` path diagrams into `out`.
+/// Writes eval.json and the first `diagrams` path diagrams into `out`; with `trajectories`,
+/// every map's trajectory.csv into `out/maps/NNN/`.
 fn write_eval(
     out: &Path,
     report: &EvalReport,
     records: &[sacmrl_sim::episode::EpisodeRecord],
     diagrams: usize,
+    trajectories: bool,
 ) -> Result<()> {
     files::create_dir(out)?;
+    if trajectories {
+        for (k, rec) in records.iter().enumerate() {
+            let dir = out.join("maps").join(format!("{k:03}"));
+            files::create_dir(&dir)?;
+            files::write_atomic(
+                &dir.join("trajectory.csv"),
+                crate::simulate::trajectory_csv(rec).as_bytes(),
+            )?;
+        }
+    }
     files::write_atomic(
         &out.join("eval.json"),
         serde_json::to_string_pretty(report)?.as_bytes(),
@@ -286,7 +314,7 @@ fn final_eval(config: &TrainConfig, out: &Path, checkpoint_dir: &Path) -> Result
     );
     print_report(&report);
     print_report(&scripted);
-    write_eval(&out.join("eval"), &report, &records, 3)?;
+    write_eval(&out.join("eval"), &report, &records, 3, false)?;
     files::write_atomic(
         &out.join("eval").join("eval-goal-seeking.json"),
         serde_json::to_string_pretty(&scripted)?.as_bytes(),
@@ -294,12 +322,32 @@ fn final_eval(config: &TrainConfig, out: &Path, checkpoint_dir: &Path) -> Result
     Ok(())
 }
 
-pub fn run_eval(args: EvalArgs) -> Result<()> {
-    let selection = if args.greedy {
+pub fn selection(greedy: bool) -> ActionSelection {
+    if greedy {
         ActionSelection::Greedy
     } else {
         ActionSelection::Sample
-    };
+    }
+}
+
+/// The policy of `--checkpoint PATH` and its env: the checkpoint's (defaults for a bare
+/// weights file) with `--env-config`'s fields over it.
+pub fn load_policy(
+    checkpoint: &Path,
+    env_config: Option<&Path>,
+    selection: ActionSelection,
+) -> Result<(EvalController, EnvConfig)> {
+    let policy = CheckpointPolicy::load(checkpoint)
+        .with_context(|| format!("loading the policy of `{}`", checkpoint.display()))?;
+    let env = files::env_with_overrides(&policy.env(), env_config)?;
+    Ok((policy.controller(selection), env))
+}
+
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    if let Some(EvalCommand::Suite(suite)) = args.command {
+        return crate::suite_cmd::run(suite);
+    }
+    let selection = selection(args.greedy);
     if let Some(cfg_path) = &args.untrained {
         let cfg = TrainConfig::load(cfg_path)?;
         let learner = cfg.build_learner()?;
@@ -308,35 +356,11 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
             comm_range_m: cfg.worker.comm_range_m,
             selection,
         };
-        return eval_maps(&args, controller, cfg.env.clone());
+        let env = files::env_with_overrides(&cfg.env, args.env_config.as_deref())?;
+        return eval_maps(&args, controller, env);
     }
     let (controller, env) = match (&args.checkpoint, &args.controller) {
-        (Some(ck), None) => {
-            let weights = checkpoint_weights(ck)?;
-            let cfg = if ck.is_file() {
-                None
-            } else {
-                Some(checkpoint_config(ck)?)
-            };
-            let env = match (&args.env_config, &cfg) {
-                (Some(p), _) => files::load_env_config(Some(p))?,
-                (None, Some(c)) => c.env.clone(),
-                (None, None) => EnvConfig::default(),
-            };
-            // A bare weights file carries no worker config: use the documented default range.
-            let comm = cfg
-                .as_ref()
-                .map(|c| c.worker.comm_range_m)
-                .unwrap_or_else(|| sacmrl_rollout::WorkerConfig::default().comm_range_m);
-            (
-                EvalController::Policy {
-                    weights: Box::new(weights),
-                    comm_range_m: comm,
-                    selection,
-                },
-                env,
-            )
-        }
+        (Some(ck), None) => load_policy(ck, args.env_config.as_deref(), selection)?,
         (None, Some(name)) => {
             let c = Controller::parse(name)?;
             if c == Controller::Policy {
@@ -368,7 +392,7 @@ fn eval_maps(args: &EvalArgs, controller: EvalController, env: EnvConfig) -> Res
     };
     let (report, records) = evaluate(&env, &maps, &controller, args.seed)?;
     if let Some(out) = &args.out {
-        write_eval(out, &report, &records, args.diagrams)?;
+        write_eval(out, &report, &records, args.diagrams, args.trajectories)?;
     }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

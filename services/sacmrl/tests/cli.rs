@@ -214,3 +214,272 @@ fn bench_sim_prints_one_json_object() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(v["vessel_steps_per_sec"].as_f64().unwrap() > 0.0);
 }
+
+/// `sacmrl eval suite` with two scripted controllers side by side: a quick run writes
+/// suite.json (every family for both columns), suite.md (the table it also prints) and, per
+/// column and family, maps.json and the path diagrams.
+#[test]
+fn eval_suite_compares_two_controllers_side_by_side() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("suite");
+    let o = sacmrl(&[
+        "eval",
+        "suite",
+        "--controller",
+        "vo",
+        "--controller",
+        "goal-seeking",
+        "--quick",
+        "--diagrams",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("| family | metric | vo | goal-seeking |"),
+        "{stdout}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("suite.json")).unwrap()).unwrap();
+    assert_eq!(json["quick"], true);
+    let families = [
+        "high-risk",
+        "water-area-a",
+        "water-area-b",
+        "crossing",
+        "canonical",
+        "empty-sea",
+    ];
+    for f in families {
+        for c in ["vo", "goal-seeking"] {
+            let m = &json["results"][f][c];
+            assert!(m["success_rate"].as_f64().is_some(), "{f} {c}: {json}");
+            assert!(dir.join(c).join(f).join("maps.json").exists());
+            assert!(dir.join(c).join(f).join("map-000.png").exists());
+        }
+    }
+    let md = std::fs::read_to_string(dir.join("suite.md")).unwrap();
+    assert_eq!(md, stdout);
+    // The training crossing task: goal-seeking steers into the target every time.
+    assert_eq!(
+        json["results"]["crossing"]["goal-seeking"]["success_rate"],
+        0.0
+    );
+
+    // Usage errors: no column, or a flag of plain `eval` mixed in.
+    let o = sacmrl(&["eval", "suite", "--quick"]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = sacmrl(&[
+        "eval",
+        "--generator",
+        "high-risk",
+        "suite",
+        "--controller",
+        "vo",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// A tiny training run (one update, an observation of 2 neighbours instead of 3 and a
+/// 3 km sensor range) gives a checkpoint that `simulate --controller policy`, `eval` with a
+/// partial env file and `eval suite` all run; a full env file with the default observation
+/// is refused with a message instead of feeding the network the wrong features.
+#[test]
+fn a_trained_policy_runs_in_simulate_eval_and_the_suite() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = tmp.path().join("tiny.toml");
+    std::fs::write(
+        &config,
+        r#"name = "tiny"
+seed = 3
+[run]
+updates = 1
+checkpoint_every_updates = 1
+[env]
+max_steps = 40
+[env.observation]
+nearest_vessels = 2
+sensor_range_m = 3000.0
+[task]
+generator = "water-area-a"
+episodes_per_task = 1
+[task.fixed_z]
+vessels = 0.0
+obstacles = 0.0
+[model]
+encoder_hidden = 8
+thought_dim = 8
+gru_hidden = 8
+attention_dim = 4
+[worker]
+n_envs = 2
+chunk_steps = 8
+[learner]
+meta_rollouts_per_update = 2
+epochs = 1
+minibatch_chunks = 4
+torch_threads = 1
+"#,
+    )
+    .unwrap();
+    let run = tmp.path().join("run");
+    let o = sacmrl(&[
+        "train",
+        "--in-process",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--no-eval",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // simulate: the scenario's policy vessels steered by the policy, seeded draws.
+    let sim = tmp.path().join("sim");
+    let o = sacmrl(&[
+        "simulate",
+        "--scenario",
+        "configs/scenarios/water-area-b.toml",
+        "--controller",
+        "policy",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--seed",
+        "4",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(sim.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["controller"], "policy v1", "{summary}");
+    assert_eq!(summary["action_selection"], "sample");
+    // The checkpoint's env (max_steps = 40) is the one simulated.
+    assert_eq!(summary["steps"], 40, "{summary}");
+    for f in ["trajectory.csv", "path.png", "path.svg"] {
+        assert!(sim.join(f).exists(), "{f}");
+    }
+    // The same with the policy file alone (no config: default env, 400 steps at most).
+    let o = sacmrl(&[
+        "simulate",
+        "--scenario",
+        "configs/scenarios/water-area-b.toml",
+        "--checkpoint",
+        run.join("checkpoint/policy.sacmrlw").to_str().unwrap(),
+        "--greedy",
+        "--env-config",
+        tmp.path().join("obs.toml").to_str().unwrap(),
+        "--out",
+        tmp.path().join("sim2").to_str().unwrap(),
+    ]);
+    // obs.toml does not exist yet: the error names it.
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("obs.toml"));
+    std::fs::write(
+        tmp.path().join("obs.toml"),
+        "[observation]\nnearest_vessels = 2\n",
+    )
+    .unwrap();
+    let o = sacmrl(&[
+        "simulate",
+        "--scenario",
+        "configs/scenarios/water-area-b.toml",
+        "--checkpoint",
+        run.join("checkpoint/policy.sacmrlw").to_str().unwrap(),
+        "--greedy",
+        "--env-config",
+        tmp.path().join("obs.toml").to_str().unwrap(),
+        "--out",
+        tmp.path().join("sim2").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // eval with a partial env file: only max_steps changes, the observation stays the
+    // checkpoint's; --trajectories writes every map's trajectory.csv.
+    let partial = tmp.path().join("partial.toml");
+    std::fs::write(&partial, "max_steps = 20\n").unwrap();
+    let ev = tmp.path().join("eval");
+    let o = sacmrl(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--generator",
+        "high-risk",
+        "--maps",
+        "2",
+        "--seed",
+        "3",
+        "--env-config",
+        partial.to_str().unwrap(),
+        "--out",
+        ev.to_str().unwrap(),
+        "--trajectories",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for k in ["000", "001"] {
+        let csv = std::fs::read_to_string(ev.join("maps").join(k).join("trajectory.csv")).unwrap();
+        assert!(csv.starts_with("step,t_s,vessel,x_m,y_m"));
+        // 20 steps at most: the initial frame and 20 more per vessel.
+        let last_step: u32 = csv
+            .lines()
+            .last()
+            .unwrap()
+            .split(',')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(last_step <= 20, "{last_step}");
+    }
+    // A full env file with the default observation (3 neighbours) does not fit the policy.
+    let o = sacmrl(&[
+        "eval",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--generator",
+        "high-risk",
+        "--maps",
+        "1",
+        "--env-config",
+        "configs/env/default.toml",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("observation features"), "{err}");
+
+    // The suite with the policy next to a scripted controller.
+    let o = sacmrl(&[
+        "eval",
+        "suite",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--controller",
+        "goal-seeking",
+        "--quick",
+        "--families",
+        "canonical,empty-sea",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let canonical = json["results"]["canonical"].as_object().unwrap();
+    assert!(canonical.contains_key("policy v1 (run)"), "{json}");
+    assert!(canonical.contains_key("goal-seeking"), "{json}");
+    assert_eq!(
+        json["controllers"][0]["env"]["observation"]["nearest_vessels"],
+        2
+    );
+}

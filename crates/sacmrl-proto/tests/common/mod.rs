@@ -31,6 +31,7 @@ pub fn scheduler(env: &EnvConfig) -> Scheduler {
         generator: "water-area-a".into(),
         episodes_per_task: 2,
         fixed_z: Default::default(),
+        scripted_controller: None,
     };
     Scheduler::new(config, &toml::Table::new(), env.clone(), 1).unwrap()
 }

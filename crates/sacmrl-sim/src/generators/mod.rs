@@ -35,6 +35,15 @@ pub trait ScenarioGenerator: Send + Sync {
     fn generate(&self, z: &[f64], seed: u64, env: &EnvConfig) -> Result<Scenario>;
     /// The largest number of vessels a generated scenario can have.
     fn max_vessels(&self) -> usize;
+    /// The families of tasks it draws, for per-family statistics: one (its name) for a plain
+    /// generator, each generator it combines for `mixed`.
+    fn families(&self) -> Vec<&'static str> {
+        vec![self.name()]
+    }
+    /// The family (one of [`ScenarioGenerator::families`]) of the task drawn with `z`.
+    fn family(&self, _z: &[f64]) -> &'static str {
+        self.name()
+    }
 }
 
 /// Checks z's length and range against the generator's dimensions.
@@ -63,25 +72,44 @@ pub fn check_z(generator: &dyn ScenarioGenerator, z: &[f64]) -> Result<()> {
 }
 
 pub mod high_risk;
+pub mod mixed;
 pub mod water_area_a;
 
 pub use high_risk::HighRisk;
+pub use mixed::Mixed;
 pub use water_area_a::WaterAreaA;
 
+use crate::scenario::Controller;
+
 /// The names [`by_name`] knows, in the order the CLI lists them.
-pub const GENERATOR_NAMES: [&str; 2] = ["water-area-a", "high-risk"];
+pub const GENERATOR_NAMES: [&str; 4] = ["water-area-a", "high-risk", "long-range", "mixed"];
 
 /// The generator called `name` (one of [`GENERATOR_NAMES`]) with its default settings.
 pub fn by_name(name: &str) -> Result<Box<dyn ScenarioGenerator>> {
-    match name {
-        "water-area-a" => Ok(Box::new(WaterAreaA::new())),
-        "high-risk" => Ok(Box::new(HighRisk::new())),
-        other => Err(SimError::UnknownName {
-            what: "generator",
-            name: other.to_string(),
-            known: GENERATOR_NAMES.join(", "),
-        }),
-    }
+    configured(name, None)
+}
+
+/// The generator called `name` whose scripted vessels are steered by `scripted` (the default
+/// where `None`): for `water-area-a`, `long-range` and `mixed` the targets that steer
+/// (`goal-seeking` or `vo`), for `high-risk` the vessels that are not policy vessels (also
+/// `keep-course`).
+pub fn configured(name: &str, scripted: Option<Controller>) -> Result<Box<dyn ScenarioGenerator>> {
+    let unknown = || SimError::UnknownName {
+        what: "generator",
+        name: name.to_string(),
+        known: GENERATOR_NAMES.join(", "),
+    };
+    Ok(match (name, scripted) {
+        ("water-area-a", None) => Box::new(WaterAreaA::new()),
+        ("water-area-a", Some(c)) => Box::new(WaterAreaA::new().steered_by(c)?),
+        ("long-range", None) => Box::new(WaterAreaA::long_range()),
+        ("long-range", Some(c)) => Box::new(WaterAreaA::long_range().steered_by(c)?),
+        ("high-risk", None) => Box::new(HighRisk::new()),
+        ("high-risk", Some(c)) => Box::new(HighRisk::new().with_scripted_controller(c)?),
+        ("mixed", None) => Box::new(Mixed::new()),
+        ("mixed", Some(c)) => Box::new(Mixed::with_scripted_controller(c)?),
+        _ => return Err(unknown()),
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -263,9 +291,12 @@ mod tests {
     use crate::env::{BatchEnv, EpisodeSummary, Outcome};
     use crate::scenario::Controller;
 
+    /// Every generator that builds scenarios itself (`mixed` hands each z to one of these and
+    /// is tested in its own module; its 18 dimensions would make 2^18 corners here).
     fn all_generators() -> Vec<Box<dyn ScenarioGenerator>> {
         GENERATOR_NAMES
             .iter()
+            .filter(|&&n| n != "mixed")
             .map(|n| by_name(n).unwrap())
             .collect()
     }
@@ -315,6 +346,41 @@ mod tests {
             }
         }
         panic!("episode did not end");
+    }
+
+    #[test]
+    fn configured_generators_steer_their_scripted_vessels_with_the_given_controller() {
+        let env = EnvConfig::default();
+        let hr = configured("high-risk", Some(Controller::Vo)).unwrap();
+        let s = hr.generate(&[0.5; 6], 3, &env).unwrap();
+        assert!(s.vessels.iter().all(|v| v.controller == Controller::Policy));
+        let hr = HighRisk::with_policy_vessels(1)
+            .unwrap()
+            .with_scripted_controller(Controller::Vo)
+            .unwrap();
+        let s = hr.generate(&[0.5; 6], 3, &env).unwrap();
+        assert_eq!(
+            s.vessels
+                .iter()
+                .filter(|v| v.controller == Controller::Vo)
+                .count(),
+            2
+        );
+        // Open water: the steering targets (a seeded quarter) become `vo`; none keeps
+        // `goal-seeking`.
+        let wa = configured("water-area-a", Some(Controller::Vo)).unwrap();
+        let mut steering = 0;
+        for seed in 0..40 {
+            let s = wa.generate(&[1.0, 0.3, 0.5, 0.5, 0.5, 0.5, 0.0, 0.5, 0.5], seed, &env);
+            for v in &s.unwrap().vessels {
+                assert_ne!(v.controller, Controller::GoalSeeking);
+                steering += usize::from(v.controller == Controller::Vo);
+            }
+        }
+        assert!(steering > 0);
+        assert!(configured("water-area-a", Some(Controller::KeepCourse)).is_err());
+        assert!(configured("mixed", Some(Controller::Vo)).is_ok());
+        assert_eq!(configured("long-range", None).unwrap().name(), "long-range");
     }
 
     #[test]

@@ -18,6 +18,11 @@
 //!    that keeps its course does not run aground).
 //! 5. The area is the bounding box of everything plus 1.5 km, at least 8 km a side.
 //!
+//! Variants: `long-range` ([`WaterAreaA::long_range`]) is the same construction with the
+//! closest approach 15–30 min after the start; [`WaterAreaA::with_policy_target_share`] makes
+//! targets `policy` vessels with a given chance (a separate seeded draw, so the layout does
+//! not change).
+//!
 //! Repairs, all deterministic: a main target that would start too close to the own ship (an
 //! overtaking encounter at nearly equal speed) gets a longer T, then a speed that opens the
 //! distance; an extra target that starts too close to another vessel is pushed back along its
@@ -138,11 +143,20 @@ const MIN_AREA_SIDE_M: f64 = 8000.0;
 const TRACK_MARGIN_M: f64 = 50.0;
 /// Share of targets that steer for their goal instead of keeping their course.
 const GOAL_SEEKING_SHARE: f64 = 0.25;
+/// The `tcpa_s` range of `long-range`.
+const LONG_RANGE_TCPA_S: (f64, f64) = (900.0, 1800.0);
+/// Salt of the seed that decides which targets are policy vessels.
+const POLICY_TARGET_SALT: u64 = 0x504F_4C49_4359;
 
 /// The Water Area A generator (`water-area-a`).
 #[derive(Debug, Clone)]
 pub struct WaterAreaA {
     steering: Controller,
+    /// Chance that a target is a `policy` vessel instead of a scripted one.
+    policy_target_share: f64,
+    /// `long-range`: the closest approach 15–30 min after the start, far beyond the sensor range.
+    long_range: bool,
+    dims: [ZDim; 9],
 }
 
 impl Default for WaterAreaA {
@@ -156,16 +170,66 @@ impl WaterAreaA {
     pub fn new() -> Self {
         Self {
             steering: Controller::GoalSeeking,
+            policy_target_share: 0.0,
+            long_range: false,
+            dims: DIMS,
         }
+    }
+
+    /// The `long-range` generator: Water Area A with the planned closest approach of own ship
+    /// and main target 900–1800 s after the start (`tcpa_s`), so that the targets start far
+    /// outside the sensor range and come into it only later. The scenario's
+    /// `max_duration_s` is raised where the env's step limit would not leave time to arrive.
+    pub fn long_range() -> Self {
+        let mut dims = DIMS;
+        dims[TCPA] = ZDim {
+            name: "tcpa_s",
+            description: "time from the start to the planned closest approach of own ship and \
+                          main target (±5% jitter): the targets start far beyond the sensor \
+                          range; the scenario's max_duration_s leaves time to arrive",
+            low: LONG_RANGE_TCPA_S.0,
+            high: LONG_RANGE_TCPA_S.1,
+            unit: "s",
+        };
+        Self {
+            long_range: true,
+            dims,
+            ..Self::new()
+        }
+    }
+
+    /// Each target is, with this chance (seeded per target, independently of the rest of the
+    /// layout), a `policy` vessel that steers for its own goal, instead of a scripted one: 0
+    /// (the default) is the paper's single-agent training map, 1 makes every vessel a policy
+    /// vessel. The layout is the same for the same z and seed whatever the share.
+    pub fn with_policy_target_share(self, share: f64) -> Result<Self> {
+        if !(0.0..=1.0).contains(&share) {
+            return Err(SimError::InvalidConfig {
+                field: "water-area-a policy_target_share".into(),
+                value: share.to_string(),
+                message: "must be in [0, 1]".into(),
+            });
+        }
+        Ok(Self {
+            policy_target_share: share,
+            ..self
+        })
     }
 
     /// The controller of the targets that steer for their goal (a seeded quarter of them; the
     /// others keep course): `goal-seeking` (the default) or `vo` (traffic that keeps to the
     /// rules). The scenarios are otherwise the same for the same z and seed.
     pub fn with_steering_controller(controller: Controller) -> Result<Self> {
+        Self::new().steered_by(controller)
+    }
+
+    /// [`WaterAreaA::with_steering_controller`] for a configured generator (`long-range`, a
+    /// policy-target share).
+    pub fn steered_by(self, controller: Controller) -> Result<Self> {
         match controller {
             Controller::GoalSeeking | Controller::Vo => Ok(Self {
                 steering: controller,
+                ..self
             }),
             other => Err(SimError::InvalidConfig {
                 field: "water-area-a steering controller".into(),
@@ -177,6 +241,10 @@ impl WaterAreaA {
 
     pub fn steering_controller(&self) -> Controller {
         self.steering
+    }
+
+    pub fn policy_target_share(&self) -> f64 {
+        self.policy_target_share
     }
 }
 
@@ -237,11 +305,15 @@ fn place_target(
 
 impl ScenarioGenerator for WaterAreaA {
     fn name(&self) -> &'static str {
-        "water-area-a"
+        if self.long_range {
+            "long-range"
+        } else {
+            "water-area-a"
+        }
     }
 
     fn dims(&self) -> &[ZDim] {
-        &DIMS
+        &self.dims
     }
 
     fn max_vessels(&self) -> usize {
@@ -292,7 +364,14 @@ impl WaterAreaA {
         let own_speed = vessel_type.service_speed_mps;
         let clearance = obstacle_clearance_m(env, vessel_type.length_m);
         let min_separation = min_start_separation_m(env, vessel_type.length_m);
-        let budget_s = route_time_budget_s(env);
+        let env_budget_s = route_time_budget_s(env);
+        // A long-range approach gets the time it needs: the latest CPA plus the longest run
+        // beyond it, with 5% to spare.
+        let budget_s = if self.long_range {
+            env_budget_s.max(1.05 * LONG_RANGE_TCPA_S.1 + 2500.0 / own_speed)
+        } else {
+            env_budget_s
+        };
 
         let n_vessels = if minimal {
             2
@@ -311,7 +390,7 @@ impl WaterAreaA {
         let v_own = own_dir.scale(own_speed);
         let beyond_m = rng.random_range(1500.0..2500.0);
         let tcpa_cap = (budget_s - beyond_m / own_speed).max(MIN_TCPA_S);
-        let tcpa_dim = &DIMS[TCPA];
+        let tcpa_dim = &self.dims[TCPA];
         let mut tcpa = (tcpa_dim.value(z[TCPA]) * (1.0 + rng.random_range(-0.05..0.05)))
             .clamp(tcpa_dim.low, tcpa_dim.high)
             .min(tcpa_cap);
@@ -437,6 +516,16 @@ impl WaterAreaA {
             }
         }
 
+        // Policy targets: their own draw, so the layout is the same whatever the share.
+        if self.policy_target_share > 0.0 {
+            let mut pick = ChaCha8Rng::seed_from_u64(derived_seed(seed ^ POLICY_TARGET_SALT, 1));
+            for v in vessels.iter_mut().skip(1) {
+                if pick.random::<f64>() < self.policy_target_share {
+                    v.controller = Controller::Policy;
+                }
+            }
+        }
+
         // 4. Islands alongside the own route, clear of every track.
         let offset = DIMS[OBSTACLE_OFFSET]
             .value(z[OBSTACLE_OFFSET])
@@ -478,9 +567,14 @@ impl WaterAreaA {
 
         let names = ["OS", "TS1", "TS2", "TS3"];
         let mut scenario = Scenario {
-            name: format!("water-area-a-s{seed}"),
+            name: format!("{}-s{seed}", self.name()),
             description: format!(
-                "Water Area A (generated, seed {seed}{}): {} vessels, {} islands; {}",
+                "{} (generated, seed {seed}{}): {} vessels, {} islands; {}",
+                if self.long_range {
+                    "Long-range approach"
+                } else {
+                    "Water Area A"
+                },
                 if minimal {
                     ", minimal fallback layout"
                 } else {
@@ -488,9 +582,11 @@ impl WaterAreaA {
                 },
                 vessels.len(),
                 obstacles.len(),
-                describe_z(&DIMS, z)
+                describe_z(&self.dims, z)
             ),
-            max_duration_s: None,
+            // 0.8 of the duration is the route budget (as `route_time_budget_s` for the env's).
+            max_duration_s: (budget_s > env_budget_s)
+                .then(|| (budget_s / 0.8 / 60.0).ceil() * 60.0),
             area: WaterArea {
                 x_min_m: lo.x,
                 x_max_m: hi.x,
