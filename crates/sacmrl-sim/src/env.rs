@@ -47,7 +47,9 @@ use crate::obs::{
     obs_dim, ray_circle_m,
 };
 use crate::reward::{RewardInputs, StepEvent, colregs_violation, step_reward_scaled};
-use crate::risk::{ColregsThresholds, EncounterClass, classify_geometry, cpa_relative};
+use crate::risk::{
+    ColregsThresholds, EncounterClass, classify_geometry, cpa_relative, relative_geometry_deg,
+};
 use crate::scenario::{Controller, Scenario, WaterArea};
 use crate::units::{bearing_rad, deg_to_rad, fast_atan2, rad_to_deg, wrap_pi};
 use crate::vessel::{Dynamics, VesselBatch, VesselState};
@@ -1239,7 +1241,7 @@ impl BatchEnv {
                         // The latched role, else (before the first step) the current one.
                         let latched = self.colregs_roles[(base + v) * mv + u as usize];
                         let class = if latched == EncounterClass::NoEncounter {
-                            encounter_class(px, py, (sp, cp), (t.sin_psi, t.cos_psi), cpa, &colregs)
+                            encounter_class(px, py, s.heading_rad, t.heading_rad, cpa, &colregs)
                         } else {
                             latched
                         };
@@ -1340,7 +1342,14 @@ fn pair_encounter(
     };
     let (rvx, rvy) = (ux - a.speed_mps * sp, uy - a.speed_mps * cp);
     let cpa = cpa_relative(px, py, rvx, rvy);
-    let class = encounter_class(px, py, (sp, cp), (ts, tc), cpa, thresholds);
+    let class = encounter_class(
+        px,
+        py,
+        a.state.heading_rad,
+        b.state.heading_rad,
+        cpa,
+        thresholds,
+    );
     // Own ship's position relative to the other at the CPA, along the other's heading.
     let t = cpa.tcpa_s.max(0.0);
     let (qx, qy) = (-(px + rvx * t), -(py + rvy * t));
@@ -1351,25 +1360,20 @@ fn pair_encounter(
     })
 }
 
-/// `risk::classify_geometry` from the relative position `(px, py)` of the other vessel and the
-/// (sin, cos) of both headings.
+/// `risk::classify_geometry` from the relative position `(px, py)` of the other vessel and both
+/// headings (rad).
 #[inline]
 fn encounter_class(
     px: f64,
     py: f64,
-    (sp, cp): (f64, f64),
-    (ts, tc): (f64, f64),
+    own_heading_rad: f64,
+    other_heading_rad: f64,
     cpa: crate::risk::Cpa,
     thresholds: &ColregsThresholds,
 ) -> EncounterClass {
-    // Relative bearings (clockwise from each bow) and the course difference.
-    classify_geometry(
-        rad_to_deg(fast_atan2(px * cp - py * sp, px * sp + py * cp)),
-        rad_to_deg(fast_atan2(-px * tc + py * ts, -px * ts - py * tc)),
-        rad_to_deg(fast_atan2(ts * cp - tc * sp, tc * cp + ts * sp)),
-        cpa,
-        thresholds,
-    )
+    let (beta_own, beta_other, course_diff) =
+        relative_geometry_deg(px, py, own_heading_rad, other_heading_rad);
+    classify_geometry(beta_own, beta_other, course_diff, cpa, thresholds)
 }
 
 /// The hot part of [`BatchEnv::step`]: dynamics of every moving vessel, then collisions,

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::units::{rad_to_deg, wrap_360_deg};
+use crate::units::{bearing_rad, rad_to_deg, wrap_360_deg, wrap_pi};
 
 /// Position (x east, y north, m), compass heading and speed of one vessel.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -157,6 +157,24 @@ pub fn classify_encounter(
         other.heading_deg - own.heading_deg,
         cpa(own, other),
         t,
+    )
+}
+
+/// The angles [`classify_geometry`] takes, from the other vessel's position relative to own ship
+/// (`dx_m` east, `dy_m` north) and both compass headings (rad): the relative bearing own → other,
+/// the relative bearing other → own (both clockwise from the bow, in (−180°, 180°]) and the
+/// course difference other − own, in degrees.
+pub fn relative_geometry_deg(
+    dx_m: f64,
+    dy_m: f64,
+    own_heading_rad: f64,
+    other_heading_rad: f64,
+) -> (f64, f64, f64) {
+    let bearing = bearing_rad(dx_m, dy_m);
+    (
+        rad_to_deg(wrap_pi(bearing - own_heading_rad)),
+        rad_to_deg(wrap_pi(bearing + std::f64::consts::PI - other_heading_rad)),
+        rad_to_deg(wrap_pi(other_heading_rad - own_heading_rad)),
     )
 }
 

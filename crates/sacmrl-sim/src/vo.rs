@@ -57,9 +57,11 @@
 use serde::{Deserialize, Serialize};
 
 use crate::collision::segment_min_distance_sq;
-use crate::risk::{ColregsThresholds, EncounterClass, classify_geometry, cpa_relative};
+use crate::risk::{
+    ColregsThresholds, EncounterClass, classify_geometry, cpa_relative, relative_geometry_deg,
+};
 use crate::scenario::WaterArea;
-use crate::units::{bearing_rad, deg_to_rad, rad_to_deg, sin_cos_small, wrap_pi};
+use crate::units::{bearing_rad, deg_to_rad, sin_cos_small, wrap_pi};
 use crate::vessel::Dynamics;
 
 /// Parameters of the `vo` controller (the env config's `[vo]` table). Costs are dimensionless:
@@ -431,10 +433,7 @@ pub fn choose_course(
     for t in targets {
         let (px, py) = (t.x_m - own.x_m, t.y_m - own.y_m);
         let c = cpa_relative(px, py, t.vx_mps - vx, t.vy_mps - vy);
-        let bearing = bearing_rad(px, py);
-        let beta_own = rad_to_deg(wrap_pi(bearing - psi));
-        let beta_other = rad_to_deg(wrap_pi(bearing + std::f64::consts::PI - t.heading_rad));
-        let course_diff = rad_to_deg(wrap_pi(t.heading_rad - psi));
+        let (beta_own, beta_other, course_diff) = relative_geometry_deg(px, py, psi, t.heading_rad);
         let rho = t.collision_distance_m + cfg.critical_margin_m;
         let sigma = cfg.safe_distance_m.max(rho + 1.0);
         let role = &mut memory.roles[t.id];
@@ -891,6 +890,7 @@ fn slab_exit(x: f64, y: f64, ux: f64, uy: f64, area: &WaterArea) -> f64 {
 mod tests {
     use super::*;
     use crate::risk::cpa_relative;
+    use crate::units::rad_to_deg;
     use crate::vessel::builtin_vessel_types;
 
     const U: f64 = 6.0;

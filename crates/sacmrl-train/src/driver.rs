@@ -90,16 +90,13 @@ pub fn family_progress(
     families
         .into_iter()
         .map(|family| {
-            let of: Vec<MetaRollout> = batch
-                .iter()
-                .filter(|m| generator.family(&m.z) == family)
-                .cloned()
-                .collect();
-            let (episodes, collision_rate, success_rate) = batch_progress(&of);
-            let none = of.is_empty();
+            let of = || batch.iter().filter(|m| generator.family(&m.z) == family);
+            let (episodes, collision_rate, success_rate) = progress_of(of());
+            let meta_rollouts = of().count() as u64;
+            let none = meta_rollouts == 0;
             FamilyProgress {
                 family: family.to_string(),
-                meta_rollouts: of.len() as u64,
+                meta_rollouts,
                 episodes,
                 collision_rate: if none { f64::NAN } else { collision_rate },
                 success_rate: if none { f64::NAN } else { success_rate },
@@ -194,8 +191,13 @@ pub struct Driven {
 
 /// Episodes, collision rate of policy vessels and success rate of a batch.
 pub fn batch_progress(batch: &[MetaRollout]) -> (u64, f64, f64) {
+    progress_of(batch)
+}
+
+/// [`batch_progress`] of any selection of meta-rollouts (a family's, without copying them).
+fn progress_of<'a>(rollouts: impl IntoIterator<Item = &'a MetaRollout>) -> (u64, f64, f64) {
     let (mut episodes, mut agent_eps, mut collisions, mut successes) = (0u64, 0u64, 0u64, 0u64);
-    for m in batch {
+    for m in rollouts {
         for ep in &m.episodes {
             episodes += 1;
             if ep.success() {

@@ -1008,6 +1008,22 @@ fn whole(x: Option<f64>) -> String {
     x.map_or("–".into(), |v| format!("{v:.0}"))
 }
 
+/// The compliant share (and count) of the judged encounters of the named classes, "–" for none.
+fn compliance_of(m: &FamilyMetrics, classes: &[&str]) -> String {
+    let (mut n, mut s) = (0, 0);
+    for (name, c) in &m.by_class {
+        if classes.contains(&name.as_str()) {
+            n += c.encounters;
+            s += c.compliant;
+        }
+    }
+    if n == 0 {
+        "–".into()
+    } else {
+        format!("{} ({n})", pct(Some(s as f64 / n as f64)))
+    }
+}
+
 impl SuiteReport {
     /// suite.md: one table, rows = metrics grouped by family, columns = controllers.
     pub fn to_markdown(&self) -> String {
@@ -1052,32 +1068,10 @@ impl SuiteReport {
                 format!("{} ({})", pct(m.colregs_compliance), m.colregs_encounters)
             }),
             ("… give-way: starboard first", |m| {
-                let (mut n, mut s) = (0, 0);
-                for (name, c) in &m.by_class {
-                    if matches!(name.as_str(), "head-on" | "crossing-give-way") {
-                        n += c.encounters;
-                        s += c.compliant;
-                    }
-                }
-                if n == 0 {
-                    "–".into()
-                } else {
-                    format!("{} ({n})", pct(Some(s as f64 / n as f64)))
-                }
+                compliance_of(m, &["head-on", "crossing-give-way"])
             }),
             ("… stand-on: rule 17 kept", |m| {
-                let (mut n, mut s) = (0, 0);
-                for (name, c) in &m.by_class {
-                    if matches!(name.as_str(), "crossing-stand-on" | "being-overtaken") {
-                        n += c.encounters;
-                        s += c.compliant;
-                    }
-                }
-                if n == 0 {
-                    "–".into()
-                } else {
-                    format!("{} ({n})", pct(Some(s as f64 / n as f64)))
-                }
+                compliance_of(m, &["crossing-stand-on", "being-overtaken"])
             }),
             ("path-length ratio: mean / max", |m| {
                 match (m.path_length_ratio, m.max_path_length_ratio) {
