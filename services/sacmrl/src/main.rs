@@ -1,6 +1,6 @@
 //! The `sacmrl` command-line tool: train (a local cluster of processes, or in process),
-//! evaluate, simulate scenarios, sample scenario files, benchmark, and run or inspect the
-//! services of a distributed training (scheduler, learner, worker, status, scale).
+//! evaluate, simulate scenarios, sample scenario files, benchmark, export policies, and run or
+//! inspect the services of a distributed training (scheduler, learner, worker, status, scale).
 //!
 //! Thin by design: it parses arguments, loads files, calls the library crates and writes
 //! results. Errors are printed with their whole context chain and give exit code 1 (2 for
@@ -9,6 +9,7 @@
 mod bench;
 mod bench_net;
 mod cluster;
+mod export;
 mod files;
 mod scenario_cmd;
 mod simulate;
@@ -45,6 +46,8 @@ enum Command {
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Write a trained policy's weights for other frameworks (`--safetensors`: PyTorch).
+    Export(export::ExportArgs),
     /// The status of a running training (policy version, vessel-steps, workers, collision rate).
     Status(cluster::StatusArgs),
     /// Change the number of worker processes of a running `sacmrl train`.
@@ -72,6 +75,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train_cmd::run_train(args),
         Command::Eval(args) => train_cmd::run_eval(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Export(args) => export::run(args),
         Command::Status(args) => cluster::run_status(args),
         Command::Scale(args) => cluster::run_scale(args),
         Command::Scheduler(args) => sacmrl_scheduler_svc::run_cli(args),
