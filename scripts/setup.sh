@@ -55,3 +55,34 @@ then
   .venv/bin/pip install --quiet --progress-bar off "${example_py_pkgs[@]}"
 fi
 # <<< external simulator example <<<
+
+# >>> the Python package (python/: sacmrl's simulator and policies from Python) >>>
+# Its pinned tools and test dependencies in .venv, installed only when a pin is missing or
+# differs; then the abi3 wheel, built by maturin and installed into .venv only when a source it
+# is built from changed since the last build (a hash of those files, kept in .venv), so a warm
+# machine does no Rust work here at all.
+python_pkgs=(maturin==1.16.0 gymnasium==1.4.0 pettingzoo==1.28.0 stable-baselines3==2.9.2
+  pytest==9.2.0 safetensors==0.8.0)
+if ! .venv/bin/python - "${python_pkgs[@]}" 2>/dev/null <<'PY'
+import sys
+from importlib.metadata import version
+sys.exit(0 if all(version(n) == v for n, v in (a.split("==") for a in sys.argv[1:])) else 1)
+PY
+then
+  log "installing the Python package's tools and test dependencies: ${python_pkgs[*]}"
+  .venv/bin/pip install --quiet --progress-bar off "${python_pkgs[@]}"
+fi
+wheel_stamp=.venv/.sacmrl-wheel.sha256
+wheel_hash=$(find python crates Cargo.toml Cargo.lock configs/train.toml configs/scenarios \
+    -type f \( -name '*.rs' -o -name '*.toml' -o -name '*.py' -o -name '*.pyi' -o -name 'Cargo.lock' \
+    -o -name 'py.typed' \) -not -path 'python/tests/*' -print0 \
+  | LC_ALL=C sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
+if [ "$(cat "$wheel_stamp" 2>/dev/null || true)" != "$wheel_hash" ] \
+  || ! .venv/bin/python -c "import sacmrl._core" 2>/dev/null; then
+  log "building the sacmrl Python wheel (maturin, release) and installing it into .venv"
+  rm -f target/wheels/sacmrl-*.whl
+  .venv/bin/maturin build --quiet --release --locked -m python/Cargo.toml -o target/wheels >&2
+  .venv/bin/pip install --quiet --progress-bar off --force-reinstall --no-deps target/wheels/sacmrl-*.whl
+  echo "$wheel_hash" > "$wheel_stamp"
+fi
+# <<< the Python package <<<

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it (`.ci/run` calls this script): set-up, formatting, lints,
-# every test of the workspace, and the docker compose test where a Docker engine runs. Safe to
-# run on a fresh clone.
+# every test of the workspace, the Python package's tests, and the docker compose test where a
+# Docker engine runs. Safe to run on a fresh clone.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,6 +15,13 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 
 echo "== cargo test" >&2
 cargo test --workspace --locked
+
+# The Python package (python/tests): Gymnasium's and PettingZoo's API checks, the vector env
+# against single envs, PyTorch/Rust network parity, the same trajectories and figures as
+# `sacmrl simulate` and `sacmrl eval` (against the binary `cargo test` just built), a smoke run
+# of the SB3 example. setup.sh installed the wheel built from this tree.
+echo "== pytest (python/tests)" >&2
+SACMRL_BIN="$PWD/target/debug/sacmrl" .venv/bin/python -m pytest -q -p no:cacheprovider python/tests
 
 # The docker compose cluster (tests/docker/compose_test.sh): builds the images offline where no
 # registry is reachable, trains, scales and tears down. Needs a Docker engine; skipped without
