@@ -65,6 +65,10 @@ pub struct LearnerConfig {
     /// Learning rate of the ATOC initiation gate (a classifier). Default 1e-3.
     #[serde(default = "default_lr")]
     pub classifier_lr: f64,
+    /// Learning rates at the end of training, as a fraction of the ones above: every rate
+    /// decays linearly to it over the run (the share of updates done). Default 1 (constant).
+    #[serde(default = "default_lr_final_fraction")]
+    pub lr_final_fraction: f64,
     /// Discount γ. Default 0.99.
     #[serde(default = "default_gamma")]
     pub gamma: f64,
@@ -127,6 +131,9 @@ pub struct LearnerConfig {
 fn default_lr() -> f64 {
     1e-3
 }
+fn default_lr_final_fraction() -> f64 {
+    1.0
+}
 fn default_gamma() -> f64 {
     0.99
 }
@@ -168,6 +175,12 @@ impl Default for LearnerConfig {
 }
 
 impl LearnerConfig {
+    /// The factor on every learning rate when a share `progress` ∈ [0, 1] of training is done:
+    /// 1 at the start, `lr_final_fraction` at the end, linear between.
+    pub fn lr_scale_at(&self, progress: f64) -> f64 {
+        1.0 + (self.lr_final_fraction - 1.0) * progress.clamp(0.0, 1.0)
+    }
+
     /// The libtorch threads to use on a host with `cores` usable cores and `colocated_workers`
     /// busy rollout-worker threads beside the learner: `torch_threads` when set, else
     /// `max(1, cores − colocated_workers)`.
@@ -204,6 +217,7 @@ impl LearnerConfig {
             ("gamma", self.gamma),
             ("gae_lambda", self.gae_lambda),
             ("soft_risk_fraction", self.soft_risk_fraction),
+            ("lr_final_fraction", self.lr_final_fraction),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(bad(field, v.to_string(), "must be in [0, 1]"));
@@ -262,6 +276,42 @@ mod tests {
             ..LearnerConfig::default()
         };
         assert_eq!(fixed.threads_for(2, 1), 3);
+    }
+
+    #[test]
+    fn learning_rates_and_the_entropy_weight_anneal_linearly_over_the_run() {
+        let constant = LearnerConfig::default();
+        for p in [0.0, 0.5, 1.0] {
+            assert_eq!(constant.lr_scale_at(p), 1.0);
+            assert_eq!(
+                constant.inner.entropy_coef_at(p),
+                constant.inner.entropy_coef
+            );
+        }
+        let annealed: LearnerConfig = toml::from_str(
+            "lr_final_fraction = 0.3\ninner = { entropy_coef = 0.01, entropy_coef_final = 0.001 }",
+        )
+        .unwrap();
+        annealed.validate().unwrap();
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(annealed.lr_scale_at(0.0), 1.0));
+        assert!(close(annealed.lr_scale_at(0.5), 0.65));
+        assert!(close(annealed.lr_scale_at(1.0), 0.3));
+        assert!(
+            close(annealed.lr_scale_at(2.0), 0.3),
+            "clamped past the end"
+        );
+        assert!(close(annealed.inner.entropy_coef_at(0.0), 0.01));
+        assert!(close(annealed.inner.entropy_coef_at(0.5), 0.0055));
+        assert!(close(annealed.inner.entropy_coef_at(1.0), 0.001));
+        for bad in [
+            "lr_final_fraction = 1.5",
+            "lr_final_fraction = -0.1",
+            "inner = { entropy_coef_final = -0.001 }",
+        ] {
+            let config: LearnerConfig = toml::from_str(bad).unwrap();
+            assert!(config.validate().is_err(), "{bad}");
+        }
     }
 
     #[test]

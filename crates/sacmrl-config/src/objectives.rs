@@ -48,6 +48,11 @@ pub struct InnerLossConfig {
     pub value_coef: f64,
     /// Weight c_H of the entropy bonus, ≥ 0. Default 0.01: five rudder actions, keep exploring.
     pub entropy_coef: f64,
+    /// Weight of the entropy bonus at the end of training: `entropy_coef` anneals linearly to
+    /// it over the run (the share of updates done). `None` (default): constant. Annealing to a
+    /// small value lets the policy end training decisive, so that its most likely action (the
+    /// greedy, deployment mode) does what its samples do, instead of relying on its own noise.
+    pub entropy_coef_final: Option<f64>,
     /// Clip δ of the value change from the behaviour-time value, > 0; `None` (default) = plain
     /// squared error: value clipping did not help in the large PPO ablation of Andrychowicz et
     /// al. 2021 and makes the loss depend on the value scale.
@@ -63,6 +68,7 @@ impl Default for InnerLossConfig {
             clip_epsilon: 0.2,
             value_coef: 0.5,
             entropy_coef: 0.01,
+            entropy_coef_final: None,
             value_clip: None,
             normalize_advantages: true,
         }
@@ -70,11 +76,25 @@ impl Default for InnerLossConfig {
 }
 
 impl InnerLossConfig {
+    /// The entropy weight when a share `progress` ∈ [0, 1] of training is done.
+    pub fn entropy_coef_at(&self, progress: f64) -> f64 {
+        match self.entropy_coef_final {
+            None => self.entropy_coef,
+            Some(last) => {
+                let p = progress.clamp(0.0, 1.0);
+                self.entropy_coef + (last - self.entropy_coef) * p
+            }
+        }
+    }
+
     /// Checks every field's range.
     pub fn validate(&self) -> Result<(), InvalidParameter> {
         check_positive("clip_epsilon", self.clip_epsilon)?;
         check_non_negative("value_coef", self.value_coef)?;
         check_non_negative("entropy_coef", self.entropy_coef)?;
+        if let Some(last) = self.entropy_coef_final {
+            check_non_negative("entropy_coef_final", last)?;
+        }
         if let Some(value_clip) = self.value_clip {
             check_positive("value_clip", value_clip)?;
         }

@@ -45,8 +45,8 @@ use sacmrl_rollout::MetaRollout;
 
 use crate::model::{ActingPlan, ModelError, PolicyNet, SequenceInputs, gate_classifier_loss};
 use crate::objectives::{
-    CombineLosses as _, ObjectiveError, VtraceTruncation, gae, inner_loss, log_prob_and_entropy,
-    sgmra_surrogate, soft_risk_alpha, tail_sample_weights, vtrace_gae,
+    CombineLosses as _, InnerLossConfig, ObjectiveError, VtraceTruncation, gae, inner_loss,
+    log_prob_and_entropy, sgmra_surrogate, soft_risk_alpha, tail_sample_weights, vtrace_gae,
 };
 
 /// Errors of the learner.
@@ -286,7 +286,8 @@ impl Adam {
         })
     }
 
-    fn step(&mut self) {
+    /// One Adam step, every group's learning rate times `lr_scale`.
+    fn step(&mut self, lr_scale: f64) {
         self.step += 1;
         let t = self.step as f64;
         let bc1 = 1.0 - ADAM_BETA1.powf(t);
@@ -299,7 +300,7 @@ impl Adam {
                 }
                 let m = &self.m[i] * ADAM_BETA1 + &g * (1.0 - ADAM_BETA1);
                 let v = &self.v[i] * ADAM_BETA2 + g.square() * (1.0 - ADAM_BETA2);
-                let update = (&m / bc1) / ((&v / bc2).sqrt() + ADAM_EPS) * *lr;
+                let update = (&m / bc1) / ((&v / bc2).sqrt() + ADAM_EPS) * (*lr * lr_scale);
                 let _ = p.g_sub_(&update);
                 self.m[i].copy_(&m);
                 self.v[i].copy_(&v);
@@ -371,6 +372,8 @@ struct MinibatchLoss {
 /// What the minibatch loss needs of the whole batch (Eq. 10's quantities are batch-wide).
 struct BatchContext<'a> {
     n_meta: usize,
+    /// The inner loss of this update, its entropy weight at this point of the schedule.
+    inner: InnerLossConfig,
     alpha: f64,
     sgmra_scale: f64,
     returns: &'a Tensor,
@@ -775,7 +778,7 @@ impl Learner {
         let (lp, ent) = log_prob_and_entropy(&out.logits, &mb.action)?;
         let mask = Tensor::ones([n], (Kind::Float, self.device));
         let inner = inner_loss(
-            &self.config.inner,
+            &context.inner,
             &lp,
             &mb.log_prob,
             &mb.advantage,
@@ -847,6 +850,11 @@ impl Learner {
         let mut chunk_ids = prepared.chunk_ids.clone();
         let context = BatchContext {
             n_meta: batch.len(),
+            inner: InnerLossConfig {
+                entropy_coef: self.config.inner.entropy_coef_at(progress),
+                entropy_coef_final: None,
+                ..self.config.inner.clone()
+            },
             alpha: prepared.alpha,
             sgmra_scale: prepared.sgmra_scale,
             returns: &prepared.returns,
@@ -854,6 +862,7 @@ impl Learner {
             tail_weights: prepared.tail_weights.as_deref(),
         };
         let mut stats = prepared.stats.clone();
+        let lr_scale = self.config.lr_scale_at(progress);
         let mut count = 0.0;
         for _ in 0..self.config.epochs {
             chunk_ids.shuffle(&mut self.rng);
@@ -876,7 +885,7 @@ impl Learner {
                 loss.total.backward();
                 split(&mut seconds.backward);
                 stats.grad_norm += self.adam.clip_grad_norm(self.config.max_grad_norm);
-                self.adam.step();
+                self.adam.step(lr_scale);
                 split(&mut seconds.optimizer);
                 stats.policy_loss += loss.policy;
                 stats.value_loss += loss.value;

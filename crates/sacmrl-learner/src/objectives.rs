@@ -1098,6 +1098,7 @@ mod tests {
             clip_epsilon: 0.2,
             value_coef: 0.5,
             entropy_coef: 0.01,
+            entropy_coef_final: None,
             value_clip: None,
             normalize_advantages: false,
         }

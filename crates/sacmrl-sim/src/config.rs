@@ -114,6 +114,12 @@ pub struct ObservationConfig {
     /// overtaken), both 0 without a risk of collision. Default false.
     #[serde(default)]
     pub colregs_roles: bool,
+    /// The goal's bearing relative to the bow as (sin, cos): two features after every other
+    /// block. `goal_ahead`/`goal_starboard` are distances over `distance_scale_m`, clipped at
+    /// `clip`, so beyond `clip` × the scale (5 km by default) they no longer give the
+    /// direction; these two do at any distance. Default false.
+    #[serde(default)]
+    pub goal_bearing: bool,
 }
 
 fn default_land_ray_range_m() -> f64 {
@@ -155,6 +161,7 @@ impl Default for ObservationConfig {
             land_rays: 0,
             land_ray_range_m: default_land_ray_range_m(),
             colregs_roles: false,
+            goal_bearing: false,
         }
     }
 }

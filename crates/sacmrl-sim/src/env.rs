@@ -43,8 +43,8 @@ use crate::collision::{in_domain_sc, segment_min_distance_sq};
 use crate::config::{DoneVessels, EnvConfig, RewardConfig, RewardPreset, VesselCollisionModel};
 use crate::error::{Result, SimError};
 use crate::obs::{
-    BOUNDARY_FEATURES, OBSTACLE_FEATURES, OWN_FEATURES, ROLE_FEATURES, TopK, VESSEL_FEATURES,
-    obs_dim, ray_circle_m,
+    BOUNDARY_FEATURES, GOAL_BEARING_FEATURES, OBSTACLE_FEATURES, OWN_FEATURES, ROLE_FEATURES, TopK,
+    VESSEL_FEATURES, obs_dim, ray_circle_m,
 };
 use crate::reward::{RewardInputs, StepEvent, colregs_violation, step_reward_scaled};
 use crate::risk::{
@@ -1150,6 +1150,11 @@ impl BatchEnv {
         } else {
             0
         };
+        let bearing_len = if oc.goal_bearing {
+            GOAL_BEARING_FEATURES
+        } else {
+            0
+        };
         let colregs = ColregsThresholds::default();
         let mut near = TopK::new(oc.nearest_vessels);
         let mut near_obs = TopK::new(oc.nearest_obstacles);
@@ -1185,6 +1190,7 @@ impl BatchEnv {
                 let (own, rest) = o.split_at_mut(own_end);
                 let (vessel_part, rest) = rest.split_at_mut(vessels_len);
                 let (obstacle_part, rest) = rest.split_at_mut(obstacles_len);
+                let (rest, bearing_part) = rest.split_at_mut(rest.len() - bearing_len);
                 let (ray_part, role_part) = rest.split_at_mut(rest.len() - roles_len);
                 role_part.fill(0.0);
                 let own: &mut [f32; OWN_FEATURES + BOUNDARY_FEATURES] =
@@ -1202,6 +1208,17 @@ impl BatchEnv {
                 own[6] = c((gdx * cp - gdy * sp) * d_scale);
                 own[7] = c(me.goal_distance_m * d_scale);
                 own[8] = c(s.yaw_rate_rad_per_s / me.dynamics.max_yaw_rate_rad_per_s);
+                if let [b_sin, b_cos] = bearing_part {
+                    // (starboard, ahead) of the goal over its distance; dead ahead at the goal.
+                    let ahead = gdx * sp + gdy * cp;
+                    let starboard = gdx * cp - gdy * sp;
+                    let d = ahead.hypot(starboard);
+                    (*b_sin, *b_cos) = if d > 0.0 {
+                        ((starboard / d) as f32, (ahead / d) as f32)
+                    } else {
+                        (0.0, 1.0)
+                    };
+                }
                 own[9] = clamp_f32((area.x_max_m - x) * d_scale, 0.0, 1.0);
                 own[10] = clamp_f32((x - area.x_min_m) * d_scale, 0.0, 1.0);
                 own[11] = clamp_f32((area.y_max_m - y) * d_scale, 0.0, 1.0);
@@ -2055,6 +2072,59 @@ mod tests {
         let rays = &o[o.len() - 4..];
         assert!((rays[1] - 0.25).abs() < 1e-6, "{rays:?}");
         assert_eq!([rays[0], rays[2], rays[3]], [1.0, 1.0, 1.0], "{rays:?}");
+    }
+
+    /// Goal bearing: heading east (090°) with the goal 8.5 km east and 8.5 km south (135°,
+    /// 45° to starboard of the bow). The clipped distance features read (5, 5) whatever the
+    /// ratio; the bearing features read (sin 45°, cos 45°), and after the last block.
+    #[test]
+    fn goal_bearing_gives_the_direction_beyond_the_clip() {
+        let s = scenario(
+            vec![vessel(
+                "A",
+                Controller::Policy,
+                -4000.0,
+                4000.0,
+                90.0,
+                4500.0,
+                -4500.0,
+            )],
+            vec![],
+        );
+        let mut config = EnvConfig::default();
+        config.observation.goal_bearing = true;
+        config.observation.colregs_roles = true;
+        let env = BatchEnv::new(config, 1, 1, s).unwrap();
+        let out = env.new_output();
+        let o = &out.obs[..env.obs_dim()];
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        assert!(
+            (o[o.len() - 2] - h).abs() < 1e-6 && (o[o.len() - 1] - h).abs() < 1e-6,
+            "{o:?}"
+        );
+        assert_eq!([o[5], o[6]], [5.0, 5.0]);
+        // a goal 3 km dead astern and 4 km to port: bearing 180° + 53.13° from the bow
+        let s = scenario(
+            vec![vessel(
+                "A",
+                Controller::Policy,
+                2000.0,
+                2000.0,
+                0.0,
+                -2000.0,
+                -1000.0,
+            )],
+            vec![],
+        );
+        let mut config = EnvConfig::default();
+        config.observation.goal_bearing = true;
+        let env = BatchEnv::new(config, 1, 1, s).unwrap();
+        let out = env.new_output();
+        let o = &out.obs[..env.obs_dim()];
+        assert!(
+            (o[o.len() - 2] + 0.8).abs() < 1e-6 && (o[o.len() - 1] + 0.6).abs() < 1e-6,
+            "{o:?}"
+        );
     }
 
     /// COLREGs roles: heading north with a target dead ahead on the reciprocal course

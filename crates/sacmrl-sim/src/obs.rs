@@ -18,6 +18,7 @@
 //! | then k_o × 5 | per nearest obstacle: mask, ahead/D, starboard/D, radius/D, distance to its edge/D | addition: the reward punishes obstacle collisions the paper's state cannot see |
 //! | then n_r | per land ray (`land_rays`, ray j at j·360°/n_r clockwise from the bow): min(1, distance to the first obstacle edge along it / `land_ray_range_m`) | addition: the shape of a bank or channel, which the k nearest circles do not give |
 //! | then k_v × 2 | with `colregs_roles`, per vessel entry (same order): own ship gives way (head-on, crossing with the other to starboard, overtaking), own ship stands on (crossing with the other to port, being overtaken), by `risk::classify_geometry` | addition: what Rules 13–17 ask of the own ship |
+//! | then 2 | with `goal_bearing`: sin, cos of the goal's bearing from the bow (0, 1: dead ahead) | addition: features 5, 6 clip beyond `clip`·D and lose the direction |
 //!
 //! Vessels are sorted by distance, obstacles by distance to their edge; only those within
 //! `sensor_range_m` appear; empty entries are all zero (mask 0). Vessels that are done and
@@ -62,7 +63,15 @@ pub fn obs_dim(c: &ObservationConfig) -> usize {
         } else {
             0
         }
+        + if c.goal_bearing {
+            GOAL_BEARING_FEATURES
+        } else {
+            0
+        }
 }
+
+/// Features of the goal bearing (`goal_bearing`): sin and cos of the bearing from the bow.
+pub const GOAL_BEARING_FEATURES: usize = 2;
 
 /// Features per vessel entry of the COLREGs roles (`colregs_roles`).
 pub const ROLE_FEATURES: usize = 2;
@@ -115,6 +124,10 @@ pub fn feature_names(c: &ObservationConfig) -> Vec<String> {
             names.push(format!("vessel{k}_gives_way"));
             names.push(format!("vessel{k}_stands_on"));
         }
+    }
+    if c.goal_bearing {
+        names.push("goal_bearing_sin".into());
+        names.push("goal_bearing_cos".into());
     }
     names
 }
