@@ -1355,6 +1355,7 @@ mod tests {
             let prepared = learner.prepare(&batch, 0.5).unwrap();
             let context = BatchContext {
                 n_meta: batch.len(),
+                inner: learner.config.inner.clone(),
                 alpha: prepared.alpha,
                 sgmra_scale: prepared.sgmra_scale,
                 returns: &prepared.returns,
@@ -1468,6 +1469,41 @@ mod tests {
 mod cuda_tests {
     use super::tests_support::*;
     use super::*;
+
+    /// `lr_final_fraction` scales every step: decayed to 0, an update at the end of the run
+    /// changes no weight, while the same update halfway through does (with the entropy
+    /// weight of that point of its schedule: the config's tests check the values).
+    #[test]
+    fn the_learning_rate_schedule_scales_every_step() {
+        let make = || {
+            let config: LearnerConfig = toml::from_str(
+                "minibatch_chunks = 8\nepochs = 1\nlr_final_fraction = 0.0\n\
+                 inner = { entropy_coef = 0.01, entropy_coef_final = 0.5 }",
+            )
+            .unwrap();
+            Learner::new(model(), config, 5).unwrap()
+        };
+        let batch = batch(0);
+        let max_change = |before: &PolicyWeights, after: &PolicyWeights| {
+            before
+                .tensors
+                .iter()
+                .flat_map(|(name, t)| {
+                    t.data
+                        .iter()
+                        .zip(&after.tensors[name].data)
+                        .map(|(a, b)| (a - b).abs())
+                })
+                .fold(0.0f32, f32::max)
+        };
+        let mut end = make();
+        let before = end.weights().unwrap();
+        end.update(&batch, 1.0).unwrap();
+        assert_eq!(max_change(&before, &end.weights().unwrap()), 0.0);
+        let mut halfway = make();
+        halfway.update(&batch, 0.5).unwrap();
+        assert!(max_change(&before, &halfway.weights().unwrap()) > 0.0);
+    }
 
     #[test]
     fn update_on_cuda_matches_the_cpu() {
