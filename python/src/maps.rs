@@ -3,8 +3,6 @@
 use std::collections::BTreeMap;
 
 use pyo3::prelude::*;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use sacmrl_sim::EnvConfig;
 use sacmrl_sim::generators;
 
@@ -26,34 +24,9 @@ pub fn eval_maps(
         Some(t) => EnvConfig::from_toml_str(t, "<env config>").map_err(value_error)?,
         None => EnvConfig::default(),
     };
-    let fixed_z = fixed_z.unwrap_or_default();
-    let g = generators::by_name(generator).map_err(value_error)?;
-    for name in fixed_z.keys() {
-        if !g.dims().iter().any(|d| d.name == name) {
-            return Err(value_error(format!(
-                "generator `{generator}` has no z dimension `{name}`"
-            )));
-        }
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|k| {
-            let z: Vec<f64> = g
-                .dims()
-                .iter()
-                .map(|d| {
-                    fixed_z
-                        .get(d.name)
-                        .copied()
-                        .unwrap_or_else(|| rng.random::<f64>())
-                })
-                .collect();
-            let s = g
-                .generate(&z, seed.wrapping_add(k as u64), &env)
-                .map_err(value_error)?;
-            Ok(s.to_toml_string())
-        })
-        .collect()
+    let maps = generators::eval_maps(generator, &fixed_z.unwrap_or_default(), n, seed, &env)
+        .map_err(value_error)?;
+    Ok(maps.iter().map(|s| s.to_toml_string()).collect())
 }
 
 /// One z dimension: name, description, low, high, unit.

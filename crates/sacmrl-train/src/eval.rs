@@ -5,8 +5,6 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use sacmrl_infer::PolicyWeights;
@@ -123,8 +121,8 @@ pub struct EvalReport {
     pub mean_min_separation_m: f64,
 }
 
-/// `n` maps from a generator: free dimensions of z drawn uniformly (the nominal distribution),
-/// `fixed_z` held; map k uses scenario seed `seed + k`.
+/// `n` maps from a generator ([`generators::eval_maps`]: free dimensions of z drawn uniformly,
+/// `fixed_z` held, map k with scenario seed `seed + k`), shared for the episode runners.
 pub fn generate_maps(
     generator: &str,
     fixed_z: &BTreeMap<String, f64>,
@@ -132,34 +130,10 @@ pub fn generate_maps(
     seed: u64,
     env: &EnvConfig,
 ) -> Result<Vec<Arc<Scenario>>, TrainError> {
-    let g = generators::by_name(generator)?;
-    for name in fixed_z.keys() {
-        if !g.dims().iter().any(|d| d.name == name) {
-            return Err(TrainError::Invalid(format!(
-                "generator `{generator}` has no z dimension `{name}`"
-            )));
-        }
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|k| {
-            let z: Vec<f64> = g
-                .dims()
-                .iter()
-                .map(|d| {
-                    fixed_z
-                        .get(d.name)
-                        .copied()
-                        .unwrap_or_else(|| rng.random::<f64>())
-                })
-                .collect();
-            Ok(Arc::new(g.generate(
-                &z,
-                seed.wrapping_add(k as u64),
-                env,
-            )?))
-        })
-        .collect()
+    Ok(generators::eval_maps(generator, fixed_z, n, seed, env)?
+        .into_iter()
+        .map(Arc::new)
+        .collect())
 }
 
 /// Runs every map once with `controller`; returns the report and the recorded episodes.

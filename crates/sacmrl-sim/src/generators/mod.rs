@@ -89,6 +89,46 @@ pub fn by_name(name: &str) -> Result<Box<dyn ScenarioGenerator>> {
     configured(name, None)
 }
 
+/// `n` maps of the generator `name`, the maps `sacmrl eval`, the evaluation suite and the
+/// Python package run: the free dimensions of z drawn uniformly (the nominal distribution) from
+/// one RNG seeded with `seed`, the dimensions in `fixed_z` held; map k is generated with
+/// scenario seed `seed + k`.
+pub fn eval_maps(
+    name: &str,
+    fixed_z: &std::collections::BTreeMap<String, f64>,
+    n: usize,
+    seed: u64,
+    env: &EnvConfig,
+) -> Result<Vec<Scenario>> {
+    use rand::{Rng as _, SeedableRng as _};
+    let g = by_name(name)?;
+    if let Some(unknown) = fixed_z
+        .keys()
+        .find(|k| !g.dims().iter().any(|d| d.name == k.as_str()))
+    {
+        return Err(SimError::InvalidZ {
+            generator: name.into(),
+            message: format!("no z dimension `{unknown}`"),
+        });
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|k| {
+            let z: Vec<f64> = g
+                .dims()
+                .iter()
+                .map(|d| {
+                    fixed_z
+                        .get(d.name)
+                        .copied()
+                        .unwrap_or_else(|| rng.random::<f64>())
+                })
+                .collect();
+            g.generate(&z, seed.wrapping_add(k as u64), env)
+        })
+        .collect()
+}
+
 /// The generator called `name` whose scripted vessels are steered by `scripted` (the default
 /// where `None`): for `water-area-a`, `long-range` and `mixed` the targets that steer
 /// (`goal-seeking` or `vo`), for `high-risk` the vessels that are not policy vessels (also
