@@ -18,8 +18,14 @@ Importing ``sacmrl`` registers the Gymnasium ids ``sacmrl/Crossing-v0``,
 
 from __future__ import annotations
 
-from . import _core
-from ._registration import ENV_IDS, register_envs
+import pkgutil
+
+# `sacmrl` is also the top-level name of the gRPC stubs generated from proto/sacmrl/v1 (the
+# external simulator example puts them on sys.path): let `sacmrl.v1` resolve from there.
+__path__ = pkgutil.extend_path(__path__, __name__)
+
+from . import _core  # noqa: E402
+from ._registration import ENV_IDS, register_envs  # noqa: E402
 
 __version__: str = _core.__version__
 
