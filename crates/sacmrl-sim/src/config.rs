@@ -209,6 +209,7 @@ impl Default for PaperReward {
 ///   − distance_weight · d/scale                   Eq. 3, optional
 ///   − heading_weight  · |Δψ|/π                    Eq. 4, normalised
 ///   − rudder_weight   · |δ|/δ_max                 small cost of steering
+///   − rudder_change_weight · |δc − δc_prev|/(2 δ_max)  cost of changing the rudder command
 ///   − near_miss_weight · Σ_j max(0, 1 − sep_j/near_miss_distance_m)
 ///   − step_penalty
 ///   + goal_bonus on reaching the goal
@@ -240,6 +241,13 @@ pub struct ShapedReward {
     /// Default 0.005.
     #[serde(default = "default_rudder_weight")]
     pub rudder_weight: f64,
+    /// Weight of the change of the rudder command from the previous step, as a fraction of the
+    /// full travel 2 δ_max (a swing from hard port to hard starboard costs the whole weight).
+    /// A bridge avoids a succession of small alterations (Rule 8(b)); a policy that dithers
+    /// between port and starboard commands around a straight course pays for it, so that its
+    /// most likely action (greedy, the deployment mode) does what its samples do. Default 0.
+    #[serde(default)]
+    pub rudder_change_weight: f64,
     /// Default 0.1.
     #[serde(default = "default_near_miss_weight")]
     pub near_miss_weight: f64,
@@ -307,6 +315,7 @@ impl Default for ShapedReward {
             distance_weight: 0.0,
             heading_weight: default_heading_weight(),
             rudder_weight: default_rudder_weight(),
+            rudder_change_weight: 0.0,
             near_miss_weight: default_near_miss_weight(),
             near_miss_distance_m: default_near_miss_distance_m(),
             step_penalty: default_step_penalty(),
@@ -504,6 +513,7 @@ impl EnvConfig {
             ("reward.shaped.distance_weight", s.distance_weight),
             ("reward.shaped.heading_weight", s.heading_weight),
             ("reward.shaped.rudder_weight", s.rudder_weight),
+            ("reward.shaped.rudder_change_weight", s.rudder_change_weight),
             ("reward.shaped.near_miss_weight", s.near_miss_weight),
             ("reward.shaped.step_penalty", s.step_penalty),
             ("reward.shaped.goal_bonus", s.goal_bonus),

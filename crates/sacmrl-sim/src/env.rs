@@ -210,8 +210,10 @@ struct Slot {
     near_miss: f64,
     /// Σ of the step's COLREGs violations (only with `reward.shaped.colregs_weight` > 0).
     colregs: f64,
-    /// The rudder command of the current step.
+    /// The rudder command of the current step (at a reset, the initial rudder angle).
     command_rad: f64,
+    /// |command − previous command| / (2 δ_max) of the current step.
+    command_change: f64,
 }
 
 impl Slot {
@@ -261,6 +263,7 @@ impl Slot {
             near_miss: 0.0,
             colregs: 0.0,
             command_rad: 0.0,
+            command_change: 0.0,
         }
     }
 
@@ -516,6 +519,8 @@ impl BatchEnv {
             slot.min_separation_m = f64::INFINITY;
             slot.path_length_m = 0.0;
             slot.steps_active = 0;
+            slot.command_rad = slot.state.rudder_rad;
+            slot.command_change = 0.0;
         }
         let nv = scenario.vessels.len();
         self.n_vessels[e] = nv;
@@ -734,6 +739,8 @@ impl BatchEnv {
                     }
                 };
                 slot.path_length_m += slot.speed_mps * dt;
+                slot.command_change =
+                    (command - slot.command_rad).abs() * 0.5 / slot.dynamics.max_rudder_rad;
                 slot.command_rad = command;
                 self.moving.push((e * mv + v) as u32);
             }
@@ -801,7 +808,9 @@ impl BatchEnv {
             &mut rw.collision[..n],
         );
         let rw_colregs = &mut rw.colregs[..n];
+        let rw_change = &mut rw.command_change[..n];
         let colregs_weight = cfg.reward.shaped.colregs_weight;
+        let change_weight = cfg.reward.shaped.rudder_change_weight;
         let stand_on_m = cfg.reward.shaped.colregs_stand_on_m;
         let range2 = cfg.observation.sensor_range_m * cfg.observation.sensor_range_m;
         let colregs = ColregsThresholds::default();
@@ -984,7 +993,10 @@ impl BatchEnv {
                 rw_rudder[i] = rudder_ratio.abs();
                 rw_near[i] = slot.near_miss;
                 rw_colregs[i] = slot.colregs;
-                rw_term[i] = event_term[ev as usize] - colregs_weight * slot.colregs;
+                rw_change[i] = slot.command_change;
+                rw_term[i] = event_term[ev as usize]
+                    - colregs_weight * slot.colregs
+                    - change_weight * slot.command_change;
                 rw_collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
         }
@@ -1429,6 +1441,8 @@ struct RewardBatch {
     near_miss: Vec<f64>,
     /// Σ of the step's COLREGs violations (for the scalar fix-up; `term` holds its share).
     colregs: Vec<f64>,
+    /// The step's rudder command change (for the scalar fix-up; `term` holds its share).
+    command_change: Vec<f64>,
     /// `event_term` of the step's event.
     term: Vec<f64>,
     /// All ones for collision events (vessel, obstacle, out of area).
@@ -1458,6 +1472,7 @@ impl RewardBatch {
             rudder_fraction: v(0.0),
             near_miss: v(0.0),
             colregs: v(0.0),
+            command_change: v(0.0),
             term: v(0.0),
             collision: vec![0; n],
             goal_d: v(0.0),
@@ -1515,6 +1530,7 @@ impl RewardBatch {
             rudder_fraction: self.rudder_fraction[i],
             near_miss_sum: self.near_miss[i],
             colregs_sum: self.colregs[i],
+            command_change: self.command_change[i],
             event: ev,
         };
         step_reward_scaled(cfg, inv_scale, &inputs)
@@ -2211,6 +2227,45 @@ mod tests {
         );
     }
 
+    /// The rudder-change term: a steady command (even a hard turn) pays nothing after the first
+    /// step; alternating between 15° port and 15° starboard pays 30/70 of the weight every step
+    /// after the first; with the weight 0 the rewards are those of the default.
+    #[test]
+    fn the_rudder_change_term_charges_a_changing_command_only() {
+        let s = scenario(
+            vec![vessel("A", Controller::Policy, 0.0, 0.0, 0.0, 0.0, 4000.0)],
+            vec![],
+        );
+        let rewards = |weight: f64, actions: &[u8]| -> Vec<f64> {
+            let mut config = EnvConfig::default();
+            config.reward.shaped.rudder_change_weight = weight;
+            let mut env = BatchEnv::new(config, 1, 1, s.clone()).unwrap();
+            let mut out = env.new_output();
+            actions
+                .iter()
+                .map(|&a| {
+                    env.step(&[a], &mut out, None).unwrap();
+                    f64::from(out.reward[0])
+                })
+                .collect()
+        };
+        let steady = [4u8; 6];
+        let (with, without) = (rewards(1.0, &steady), rewards(0.0, &steady));
+        // The first step swings the command from the initial 0 to 35° (half the travel).
+        assert!(
+            (without[0] - with[0] - 0.5).abs() < 1e-6,
+            "{with:?} {without:?}"
+        );
+        assert_eq!(with[1..], without[1..]);
+        let dither = [1u8, 3, 1, 3, 1, 3];
+        let (with, without) = (rewards(1.0, &dither), rewards(0.0, &dither));
+        for (k, (w, o)) in with.iter().zip(&without).enumerate().skip(1) {
+            assert!((o - w - 30.0 / 70.0).abs() < 1e-6, "step {k}: {w} {o}");
+        }
+        let straight = [2u8; 6];
+        assert_eq!(rewards(1.0, &straight), rewards(0.0, &straight));
+    }
+
     /// The rewards of all vessels at once equal `step_reward` of each, bit for bit: both
     /// presets, with and without the heading term, every event, and vessels exactly on their
     /// goal (the atan2 fix-up).
@@ -2235,6 +2290,7 @@ mod tests {
             cfg.preset = preset;
             cfg.shaped.heading_weight = heading_weight;
             cfg.shaped.colregs_weight = 0.3;
+            cfg.shaped.rudder_change_weight = 0.05;
             let n = 37;
             let mut batch = RewardBatch::new(n, &cfg);
             let mut slots = vec![Slot::empty(); n];
@@ -2256,8 +2312,10 @@ mod tests {
                 batch.rudder_fraction[i] = next().abs() * 2.0;
                 batch.near_miss[i] = next().abs();
                 batch.colregs[i] = if i % 3 == 0 { next().abs() } else { 0.0 };
-                batch.term[i] =
-                    batch.event_term[ev as usize] - cfg.shaped.colregs_weight * batch.colregs[i];
+                batch.command_change[i] = next().abs();
+                batch.term[i] = batch.event_term[ev as usize]
+                    - cfg.shaped.colregs_weight * batch.colregs[i]
+                    - cfg.shaped.rudder_change_weight * batch.command_change[i];
                 batch.collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
             batch.compute(&cfg, &slots);
@@ -2279,6 +2337,7 @@ mod tests {
                     rudder_fraction: batch.rudder_fraction[i],
                     near_miss_sum: batch.near_miss[i],
                     colregs_sum: batch.colregs[i],
+                    command_change: batch.command_change[i],
                     event: ev,
                 };
                 assert_eq!(

@@ -11,6 +11,7 @@
 //! | goal reached | — (the episode just ends) | +goal_bonus |
 //! | near miss | — | −near_miss_weight·Σ max(0, 1 − sep/near_miss_distance) |
 //! | rudder, time | — | −rudder_weight·\|δ\|/δ_max − step_penalty |
+//! | rudder command change | — | −rudder_change_weight·\|δc − δc_prev\|/(2 δ_max) (default 0) |
 //!
 //! Eq. 8 as printed gives R(dist) alone when there is no collision and
 //! R(lane) + R(boat) + R(obst) = R(dist) + R(angle) + R(boat) + R(obst) on a collision step; the
@@ -55,6 +56,8 @@ pub struct RewardInputs {
     pub near_miss_sum: f64,
     /// Σ over the other vessels of [`colregs_violation`] (0 unless `colregs_weight` > 0).
     pub colregs_sum: f64,
+    /// |δc − δc_prev| / (2 δ_max): the change of the rudder command from the previous step.
+    pub command_change: f64,
     pub event: StepEvent,
 }
 
@@ -121,14 +124,15 @@ pub(crate) fn step_reward_scaled(
                     - s.rudder_weight * i.rudder_fraction
                     - s.near_miss_weight * i.near_miss_sum
                     - s.step_penalty;
-            // The event term and the COLREGs term in one addend, as the batch computes them.
+            // The event, COLREGs and command-change terms in one addend, as the batch computes them.
             r += match i.event {
                 StepEvent::None => 0.0,
                 StepEvent::GoalReached => s.goal_bonus,
                 StepEvent::VesselCollision => -s.vessel_collision_penalty,
                 StepEvent::ObstacleCollision => -s.obstacle_collision_penalty,
                 StepEvent::OutOfArea => -s.out_of_area_penalty,
-            } - s.colregs_weight * i.colregs_sum;
+            } - s.colregs_weight * i.colregs_sum
+                - s.rudder_change_weight * i.command_change;
             r
         }
     }
@@ -147,6 +151,7 @@ mod tests {
             rudder_fraction: 0.4,
             near_miss_sum: 0.25,
             colregs_sum: 0.0,
+            command_change: 0.0,
             event,
         }
     }
@@ -242,6 +247,7 @@ mod tests {
             distance_weight: 0.0,
             heading_weight: 0.0,
             rudder_weight: 0.0,
+            rudder_change_weight: 0.0,
             near_miss_weight: 0.0,
             near_miss_distance_m: 500.0,
             step_penalty: 0.0,
@@ -302,6 +308,20 @@ mod tests {
                 &i
             ),
             -0.002
+        ));
+        // rudder command change: −0.2 · 0.25 = −0.05
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    rudder_change_weight: 0.2,
+                    ..zero.clone()
+                }),
+                &RewardInputs {
+                    command_change: 0.25,
+                    ..i
+                }
+            ),
+            -0.05
         ));
         // near miss: −0.1 · 0.25 = −0.025
         assert!(close(
