@@ -15,7 +15,6 @@
 //! layout, so a file has one valid encoding and `bytes → weights → bytes` is the identity.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::Path;
 
 use rand::Rng;
@@ -265,36 +264,14 @@ impl PolicyWeights {
         Self::new(header.policy_version, header.config, tensors)
     }
 
-    /// Writes the weights atomically: into a temporary file next to `path`, flushed to disk,
-    /// then renamed over `path`, so a worker polling the file never reads half a snapshot.
+    /// Writes the weights atomically and durably (`sacmrl_fs::write_atomic`: a unique
+    /// temporary file next to `path`, fsynced, renamed over `path`, the directory fsynced), so
+    /// a worker polling the file never reads half a snapshot and a crash leaves the old one.
     pub fn write_to(&self, path: &Path) -> Result<(), InferError> {
-        let io_error = |operation, source| InferError::Io {
-            operation,
+        sacmrl_fs::write_atomic(path, &self.to_bytes()).map_err(|source| InferError::Io {
+            operation: "writing weights to",
             path: path.to_owned(),
             source,
-        };
-        let file_name = path.file_name().ok_or_else(|| {
-            io_error(
-                "writing weights to",
-                std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name"),
-            )
-        })?;
-        let mut temp_name = std::ffi::OsString::from(".");
-        temp_name.push(file_name);
-        temp_name.push(format!(".tmp-{}", std::process::id()));
-        let temp_path = path.with_file_name(temp_name);
-
-        let write = || -> std::io::Result<()> {
-            let mut file = std::fs::File::create(&temp_path)?;
-            file.write_all(&self.to_bytes())?;
-            file.sync_all()?;
-            std::fs::rename(&temp_path, path)
-        };
-        write().map_err(|source| {
-            // The temporary file is garbage once the write failed; a failure to remove it
-            // changes nothing for the caller, who gets the original error.
-            let _ = std::fs::remove_file(&temp_path);
-            io_error("writing weights to", source)
         })
     }
 

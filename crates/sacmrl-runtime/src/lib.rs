@@ -45,18 +45,11 @@ pub struct ReadyFile {
     pub metrics_addr: Option<String>,
 }
 
-/// Writes `path` atomically (temporary file, then rename).
+/// Writes `path` atomically and durably ([`sacmrl_fs::write_atomic`]: a unique temporary
+/// file, fsync, rename, fsync of the directory), so concurrent writers of one file never share
+/// a temporary and a crash leaves the old file or the new one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::File::open(&tmp)
-        .and_then(|f| f.sync_all())
-        .with_context(|| format!("syncing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    sacmrl_fs::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Writes the ready file of `role` listening on `addr`.
@@ -189,6 +182,17 @@ pub async fn bind(addr: &str) -> anyhow::Result<(tokio::net::TcpListener, Socket
 pub async fn health_service(
     services: &[&str],
 ) -> tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health> {
+    health_service_with_reporter(services).await.1
+}
+
+/// [`health_service`] and its reporter, to turn the services to NOT_SERVING later
+/// ([`set_not_serving`]).
+pub async fn health_service_with_reporter(
+    services: &[&str],
+) -> (
+    tonic_health::server::HealthReporter,
+    tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health>,
+) {
     let (reporter, server) = tonic_health::server::health_reporter();
     for s in services {
         reporter
@@ -198,5 +202,14 @@ pub async fn health_service(
     reporter
         .set_service_status("", tonic_health::ServingStatus::Serving)
         .await;
-    server
+    (reporter, server)
+}
+
+/// Marks `services` and the whole server (`""`) NOT_SERVING.
+pub async fn set_not_serving(reporter: &tonic_health::server::HealthReporter, services: &[&str]) {
+    for s in services.iter().copied().chain([""]) {
+        reporter
+            .set_service_status(s, tonic_health::ServingStatus::NotServing)
+            .await;
+    }
 }

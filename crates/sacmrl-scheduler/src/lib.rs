@@ -32,6 +32,9 @@ pub enum SchedulerError {
     Config { field: String, message: String },
     #[error("task {task_id} is not leased (unknown, already reported or forgotten)")]
     NotLeased { task_id: u64 },
+    /// A saved state that contradicts itself (refused by [`Scheduler::restore`]).
+    #[error("the saved scheduler state contradicts itself: {0}")]
+    InvalidState(String),
 }
 
 /// Where tasks come from.
@@ -390,9 +393,28 @@ impl Scheduler {
     }
 
     /// Continues from a saved state (same task config and seed as the run that saved it).
+    /// A state that contradicts itself is refused whole ([`SchedulerError::InvalidState`]):
+    /// a lease must name a task the sampler has outstanding (not one already scored or never
+    /// drawn), once.
     pub fn restore(&mut self, state: SchedulerState) -> Result<(), SchedulerError> {
-        self.sampler = TshrSampler::from_state(state.sampler)?;
-        self.leases = state.leases.into_iter().map(|l| (l.task_id, l)).collect();
+        let sampler = TshrSampler::from_state(state.sampler)?;
+        let mut leases = BTreeMap::new();
+        for l in state.leases {
+            let id = l.task_id;
+            if sampler.outstanding_task(TaskId(id)).is_none() {
+                return Err(SchedulerError::InvalidState(format!(
+                    "a lease names task {id}, which the sampler does not have outstanding \
+                     (already scored, or never drawn)"
+                )));
+            }
+            if leases.insert(id, l).is_some() {
+                return Err(SchedulerError::InvalidState(format!(
+                    "task {id} is leased twice"
+                )));
+            }
+        }
+        self.sampler = sampler;
+        self.leases = leases;
         self.completed = state.completed;
         self.expired = state.expired;
         self.issued = state.issued;
@@ -415,6 +437,40 @@ mod tests {
         let sampler: toml::Table =
             toml::from_str(&format!("mode = \"{mode}\"\nbatch_size = 8")).unwrap();
         Scheduler::new(config, &sampler, EnvConfig::default(), 3).unwrap()
+    }
+
+    #[test]
+    fn a_state_that_contradicts_itself_is_refused_whole() {
+        let mut s = scheduler("cem", &[]);
+        let a = s.lease(100).unwrap();
+        let b = s.lease(100).unwrap();
+        s.report(b.task_id, -3.0).unwrap();
+        let good = s.state();
+        // The state as saved restores.
+        let mut fresh = scheduler("cem", &[]);
+        fresh.restore(good.clone()).unwrap();
+        assert!(fresh.is_leased(a.task_id) && !fresh.is_leased(b.task_id));
+        // A lease naming the already-scored task, one never drawn, one twice.
+        for (bad_id, what) in [
+            (b.task_id, "does not have outstanding"),
+            (a.task_id + 1000, "does not have outstanding"),
+            (a.task_id, "leased twice"),
+        ] {
+            let mut bad = good.clone();
+            let lease = bad.leases[0].clone();
+            bad.leases.push(Lease {
+                task_id: bad_id,
+                ..lease
+            });
+            let mut fresh = scheduler("cem", &[]);
+            let err = fresh.restore(bad).unwrap_err().to_string();
+            assert!(
+                err.contains("contradicts itself") && err.contains(what),
+                "{bad_id}: {err}"
+            );
+            // Refused whole: nothing of it was taken.
+            assert!(!fresh.is_leased(a.task_id));
+        }
     }
 
     #[test]

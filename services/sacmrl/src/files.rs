@@ -64,21 +64,10 @@ pub fn load_scenario(path: &Path, env: &EnvConfig) -> Result<Scenario> {
     )?)
 }
 
-/// Writes `contents` to `path` through a temporary file in the same directory and a rename, so
-/// a reader never sees a half-written file.
+/// Writes `contents` to `path` atomically and durably (the project's one helper,
+/// `sacmrl_fs::write_atomic`), so a reader never sees a half-written file.
 pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp",
-        path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
-    ));
-    std::fs::write(&tmp, contents).with_context(|| format!("writing `{}`", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming `{}` to `{}`", tmp.display(), path.display()))?;
-    Ok(())
+    sacmrl_runtime::write_atomic(path, contents)
 }
 
 pub fn create_dir(path: &Path) -> Result<()> {

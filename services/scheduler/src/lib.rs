@@ -7,10 +7,16 @@
 //! - One `Mutex<Scheduler>`: every call is microseconds of work, so one lock is simpler and
 //!   faster than anything finer.
 //! - Persistence: the state (φ, CEM round, scores of the round so far, outstanding leases,
-//!   counters) is written atomically (temporary file, fsync, rename) at once whenever a report
-//!   completes a CEM round, and otherwise at most every `persist_every_ms` while it changed, and
-//!   at shutdown. A `kill -9` can lose at most that window of leases and reports, never φ or
-//!   the round.
+//!   counters) is written atomically (`sacmrl_fs::write_atomic`: unique temporary file, fsync,
+//!   rename, fsync of the directory) at once whenever a report completes a CEM round, and
+//!   otherwise at most every `persist_every_ms` while it changed, and at shutdown. One writer
+//!   at a time ([`SchedulerService::persist`] holds a write lock and writes the newest state),
+//!   so an older state never lands over a newer one. A write that fails (a full disk) is
+//!   logged and retried by the next persist; a report that was applied is answered OK even
+//!   then. A `kill -9` can lose at most that window of leases and reports, never φ or the
+//!   round (unless the disk refused the write).
+//! - A state file that does not parse or contradicts itself (a lease naming a task already
+//!   scored) is refused at start with a message naming the file, never half-loaded.
 //! - Metrics (`/metrics`, `sacmrl_scheduler_*`, `sacmrl_cem_*`) are copied from the
 //!   scheduler's own counters at scrape time: the lease path is not touched.
 //! - A lease carries the scenario as TOML and its z, so remote workers and external simulators
@@ -96,6 +102,8 @@ impl Inner {
 #[derive(Clone)]
 pub struct SchedulerService {
     inner: Arc<Mutex<Inner>>,
+    /// Held while the state file is written: one writer at a time.
+    writer: Arc<Mutex<()>>,
     config: Arc<TrainConfig>,
     run_id: String,
     lease_ms: u64,
@@ -132,7 +140,13 @@ impl SchedulerService {
                 args.config.task.generator,
                 args.config.seed
             );
-            scheduler.restore(saved.scheduler)?;
+            scheduler.restore(saved.scheduler).with_context(|| {
+                format!(
+                    "refusing the scheduler state file {} (move it away to start the sampler \
+                     afresh)",
+                    args.state_file.display()
+                )
+            })?;
             policy_version = saved.policy_version;
             let st = scheduler.stats();
             tracing::info!(
@@ -157,6 +171,7 @@ impl SchedulerService {
                 recent: Default::default(),
                 recent_set: Default::default(),
             })),
+            writer: Arc::new(Mutex::new(())),
             config: Arc::new(args.config.clone()),
             run_id: args.run_id.clone(),
             lease_ms: args.lease_ms,
@@ -165,8 +180,11 @@ impl SchedulerService {
         })
     }
 
-    /// Writes the state file if anything changed since the last write.
+    /// Writes the state file if anything changed since the last write. One writer at a time,
+    /// each writing the newest state; a failed write leaves the state marked changed, so the
+    /// next call tries again.
     pub fn persist(&self) -> anyhow::Result<()> {
+        let _writing = self.writer.lock().unwrap_or_else(|p| p.into_inner());
         let bytes = {
             let mut g = self.inner.lock().expect("scheduler lock");
             if !g.dirty {
@@ -182,7 +200,11 @@ impl SchedulerService {
             };
             serde_json::to_vec(&file)?
         };
-        sacmrl_runtime::write_atomic(&self.state_file, &bytes)
+        let written = sacmrl_runtime::write_atomic(&self.state_file, &bytes);
+        if written.is_err() {
+            self.inner.lock().expect("scheduler lock").dirty = true;
+        }
+        written
     }
 
     /// The scheduler's counters as the metrics take them.
@@ -297,12 +319,19 @@ impl SchedulerApi for SchedulerService {
             (after > before, after)
         };
         if round_completed {
-            // φ moved: make it durable before answering.
+            // φ moved: make it durable before answering. The report is applied whatever the
+            // disk says, so it is answered OK; a failed write is logged and retried by the
+            // periodic persister.
             let me = self.clone();
-            tokio::task::spawn_blocking(move || me.persist())
-                .await
-                .map_err(internal)?
-                .map_err(internal)?;
+            match tokio::task::spawn_blocking(move || me.persist()).await {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => tracing::error!(
+                    round,
+                    "saving the scheduler state after a completed CEM round failed (retried \
+                     by the next persist): {e:#}"
+                ),
+                Err(e) => tracing::error!(round, "saving the scheduler state: {e}"),
+            }
             tracing::info!(round, "CEM round completed");
         }
         Ok(Response::new(v1::ReportReply {
