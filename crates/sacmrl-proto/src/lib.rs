@@ -14,7 +14,9 @@
 //! - [`meta_rollout_from_proto`] is the learner's single gate for pushed meta-rollouts: every
 //!   check that needs no learner state (sizes, limits, shapes, finiteness, value ranges, the
 //!   header agreeing with its chunks and episodes) happens there, so the learner only adds the
-//!   lease and staleness checks. A meta-rollout is rebuilt whole or rejected whole.
+//!   lease and staleness checks. A meta-rollout is rebuilt whole or rejected whole. Every
+//!   number is held to a documented plausible range ([`limits`]) so that no pushed value can
+//!   make an update overflow, and every chunk has the run's vessel count.
 //! - Errors are one [`WireError`] enum whose field paths name what is wrong
 //!   (`chunks[2].obs`); [`WireError::reason`] is a bounded metric label and
 //!   [`WireError::to_status`] the gRPC status (INVALID_ARGUMENT, or RESOURCE_EXHAUSTED for size
@@ -29,6 +31,7 @@
 //! checks that need the learner's or the scheduler's state (leases, policy staleness).
 
 mod error;
+pub mod limits;
 pub mod net;
 mod task;
 mod tensor;

@@ -5,6 +5,11 @@ use sacmrl_rollout::{MetaRollout, TrajectoryChunk};
 use sacmrl_sim::{Controller, EpisodeSummary, N_ACTIONS, Outcome, VesselOutcome};
 
 use crate::WireError;
+use crate::limits::{
+    MAX_ABS_HIDDEN, MAX_ABS_OBS, MAX_ABS_RETURN, MAX_ABS_STEP_REWARD, MAX_ABS_VALUE,
+    MAX_DURATION_S, MAX_IMPORTANCE_WEIGHT, MAX_PATH_LENGTH_M, META_RETURN_REL_TOLERANCE,
+    MIN_BEHAVIOUR_LOG_PROB,
+};
 use crate::tensor::{f32_tensor, i64_tensor, read_f32, read_i64};
 use crate::v1;
 use crate::v1::trajectory_message::Kind;
@@ -51,15 +56,30 @@ fn finite(x: f64, field: &str) -> Result<f64, WireError> {
     }
 }
 
-fn finite_non_negative(x: f64, field: &str) -> Result<f64, WireError> {
+/// Finite and in `low..=high`.
+fn finite_within(x: f64, field: &str, low: f64, high: f64) -> Result<f64, WireError> {
     finite(x, field)?;
-    if x < 0.0 {
+    if !(low..=high).contains(&x) {
         return Err(WireError::OutOfRange {
             field: field.to_string(),
-            message: format!("{x} is negative"),
+            message: format!("{x} is outside the plausible range [{low}, {high}]"),
         });
     }
     Ok(x)
+}
+
+/// Every element in `low..=high` (the tensor reader already refused NaN and ±inf).
+fn check_f32_within(values: &[f32], field: &str, low: f32, high: f32) -> Result<(), WireError> {
+    match values.iter().position(|x| !(low..=high).contains(x)) {
+        None => Ok(()),
+        Some(i) => Err(WireError::OutOfRange {
+            field: field.to_string(),
+            message: format!(
+                "value {} at flat index {i} is outside the plausible range [{low}, {high}]",
+                values[i]
+            ),
+        }),
+    }
 }
 
 /// One finished episode on the wire. `env_index` (which of a worker's environments ran it) is
@@ -89,15 +109,16 @@ pub fn episode_to_proto(e: &EpisodeSummary) -> v1::EpisodeOutcome {
 
 /// An episode back from the wire, with `env_index` 0 (it is not on the wire). Rejects an
 /// episode without vessels, an unknown controller name, an UNSPECIFIED or unknown outcome,
-/// non-finite returns, durations and path lengths, and a NaN or negative `min_separation_m`
-/// (which is +inf when no other vessel was present, so +inf is accepted).
+/// non-finite returns, durations and path lengths or ones outside their plausible ranges
+/// ([`crate::limits`]), and a NaN or negative `min_separation_m` (which is +inf when no other
+/// vessel was present, so +inf is accepted).
 pub fn episode_from_proto(e: &v1::EpisodeOutcome) -> Result<EpisodeSummary, WireError> {
     if e.vessels.is_empty() {
         return Err(WireError::Missing {
             field: "vessels".into(),
         });
     }
-    let duration_s = finite_non_negative(e.duration_s, "duration_s")?;
+    let duration_s = finite_within(e.duration_s, "duration_s", 0.0, MAX_DURATION_S)?;
     let mut vessels = Vec::with_capacity(e.vessels.len());
     for (j, v) in e.vessels.iter().enumerate() {
         let field = |name: &str| format!("vessels[{j}].{name}");
@@ -125,9 +146,19 @@ pub fn episode_from_proto(e: &v1::EpisodeOutcome) -> Result<EpisodeSummary, Wire
             outcome,
             collided_with: (!v.collided_with.is_empty()).then(|| v.collided_with.clone()),
             min_separation_m: v.min_separation_m,
-            episode_return: finite(v.episode_return, &field("episode_return"))?,
+            episode_return: finite_within(
+                v.episode_return,
+                &field("episode_return"),
+                -MAX_ABS_RETURN,
+                MAX_ABS_RETURN,
+            )?,
             steps: v.steps,
-            path_length_m: finite_non_negative(v.path_length_m, &field("path_length_m"))?,
+            path_length_m: finite_within(
+                v.path_length_m,
+                &field("path_length_m"),
+                0.0,
+                MAX_PATH_LENGTH_M,
+            )?,
         });
     }
     Ok(EpisodeSummary {
@@ -208,15 +239,20 @@ pub fn messages_of(
 }
 
 /// What the receiver expects of a meta-rollout: the sizes of its model and environments and
-/// its limits.
+/// its limits (the value ranges are [`crate::limits`]).
 #[derive(Debug, Clone)]
 pub struct Expect {
     /// Observation length (`EnvConfig::obs_dim`).
     pub obs_dim: usize,
     /// Recurrent state size (`ModelConfig::gru_hidden`).
     pub hidden: usize,
-    /// The most slots a chunk may have (the scheduler's `max_vessels`).
-    pub max_vessels: usize,
+    /// The run's vessel slots per environment (the scheduler's `max_vessels`): every chunk has
+    /// exactly this many, since one update batches chunks of one slot count.
+    pub n_vessels: usize,
+    /// The length of z (the generator's dimensions, fixed ones included).
+    pub z_dim: usize,
+    /// The most episodes a meta-rollout may have (`task.episodes_per_task`).
+    pub max_episodes: usize,
     /// The most chunks a meta-rollout may have.
     pub max_chunks: usize,
     /// The most steps a chunk may have (the workers' `chunk_steps`).
@@ -280,7 +316,7 @@ fn chunk_from_proto(
     if c.n_vessels as usize != n_vessels {
         return Err(WireError::Inconsistent {
             message: format!(
-                "n_vessels {} differs from the first chunk's {n_vessels}",
+                "n_vessels {} differs from the run's {n_vessels} vessel slots",
                 c.n_vessels
             ),
         });
@@ -325,10 +361,18 @@ fn chunk_from_proto(
     let (s, v, o, h) = (c.steps as usize, n_vessels, expect.obs_dim, expect.hidden);
     let sv = [s, v];
     let h0 = read_f32(c.h0.as_ref(), "h0", &[v, h])?;
+    check_f32_within(&h0, "h0", -MAX_ABS_HIDDEN, MAX_ABS_HIDDEN)?;
     let obs = read_f32(c.obs.as_ref(), "obs", &[s, v, o])?;
+    check_f32_within(&obs, "obs", -MAX_ABS_OBS, MAX_ABS_OBS)?;
     let prev_action = read_i64(c.prev_action.as_ref(), "prev_action", &sv)?;
     check_i64_range(&prev_action, "prev_action", -1, N_ACTIONS as i64)?;
     let prev_reward = read_f32(c.prev_reward.as_ref(), "prev_reward", &sv)?;
+    check_f32_within(
+        &prev_reward,
+        "prev_reward",
+        -MAX_ABS_STEP_REWARD,
+        MAX_ABS_STEP_REWARD,
+    )?;
     let prev_done = read_f32(c.prev_done.as_ref(), "prev_done", &sv)?;
     check_mask(&prev_done, "prev_done")?;
     let comm_mask = read_f32(c.comm_mask.as_ref(), "comm_mask", &[s, v, v])?;
@@ -348,8 +392,21 @@ fn chunk_from_proto(
             ),
         });
     }
+    check_f32_within(
+        &behaviour_log_prob,
+        "behaviour_log_prob",
+        MIN_BEHAVIOUR_LOG_PROB,
+        0.0,
+    )?;
     let behaviour_value = read_f32(c.behaviour_value.as_ref(), "behaviour_value", &sv)?;
+    check_f32_within(
+        &behaviour_value,
+        "behaviour_value",
+        -MAX_ABS_VALUE,
+        MAX_ABS_VALUE,
+    )?;
     let reward = read_f32(c.reward.as_ref(), "reward", &sv)?;
+    check_f32_within(&reward, "reward", -MAX_ABS_STEP_REWARD, MAX_ABS_STEP_REWARD)?;
     let done = read_f32(c.done.as_ref(), "done", &sv)?;
     check_mask(&done, "done")?;
     Ok(TrajectoryChunk {
@@ -381,16 +438,20 @@ fn chunk_from_proto(
 /// Checked here (everything that does not need the learner's state):
 /// - the chunk count: `n_chunks == chunks.len()`, in `1..=max_chunks` (over it is
 ///   [`WireError::TooLarge`]);
-/// - the header: `worker_id` and `z` and `episodes` present, `z` finite in [0, 1],
-///   `importance_weight` finite and > 0, `meta_return` finite, every episode valid
-///   ([`episode_from_proto`]); `newest_policy_version` ≥ every chunk's `policy_version`;
+/// - the header: `worker_id` and `z` and `episodes` present, `z` of length `z_dim` and finite
+///   in [0, 1], `importance_weight` in (0, [`MAX_IMPORTANCE_WEIGHT`]], `meta_return` within
+///   ±[`MAX_ABS_RETURN`] and equal to the sum over episodes of the mean policy-vessel return,
+///   at most `max_episodes` episodes, each valid ([`episode_from_proto`]) with at most
+///   `n_vessels` vessels; `newest_policy_version` ≥ every chunk's `policy_version`;
 ///   `agent_steps` equal to the number of active slot-steps, `vessel_steps` equal to the sum
 ///   of the episodes' vessel steps, and the chunks' steps adding up to the episodes' steps;
 /// - every chunk: `task_id` equal to the header's, `chunk_index` equal to its position,
-///   `n_vessels` in `1..=max_vessels` and the same in all chunks, `obs_dim` and `hidden` equal
-///   to `expect`, `steps` in `1..=max_chunk_steps`; every tensor present with its dtype and
-///   shape, every `f32` finite; `active`, `comm_mask`, `prev_done` and `done` in {0, 1};
-///   `action` in 0..5 and `prev_action` in -1..5; `behaviour_log_prob` ≤ 0.
+///   `n_vessels` equal to the run's (`expect.n_vessels`), `obs_dim` and `hidden` equal to
+///   `expect`, `steps` in `1..=max_chunk_steps`; every tensor present with its dtype and
+///   shape, every `f32` finite and within its plausible range ([`crate::limits`]: rewards,
+///   behaviour values, `h0`, `obs`); `active`, `comm_mask`, `prev_done` and `done` in {0, 1};
+///   `action` in 0..5 and `prev_action` in -1..5; `behaviour_log_prob` in
+///   [[`MIN_BEHAVIOUR_LOG_PROB`], 0].
 ///
 /// Not checked (the learner's business): whether the task id is leased and whether the policy
 /// versions are too old or from the future.
@@ -435,18 +496,42 @@ pub fn meta_rollout_from_proto(
     if header.z.is_empty() {
         return Err(WireError::Missing { field: "z".into() });
     }
-    check_z(&header.z, "z")?;
-    finite(header.importance_weight, "importance_weight")?;
-    if header.importance_weight <= 0.0 {
-        return Err(WireError::OutOfRange {
-            field: "importance_weight".into(),
-            message: format!("{} is not > 0", header.importance_weight),
+    if header.z.len() != expect.z_dim {
+        return Err(WireError::Inconsistent {
+            message: format!(
+                "z has {} values, the run's generator has {} dimensions",
+                header.z.len(),
+                expect.z_dim
+            ),
         });
     }
-    finite(header.meta_return, "meta_return")?;
+    check_z(&header.z, "z")?;
+    finite(header.importance_weight, "importance_weight")?;
+    if !(header.importance_weight > 0.0 && header.importance_weight <= MAX_IMPORTANCE_WEIGHT) {
+        return Err(WireError::OutOfRange {
+            field: "importance_weight".into(),
+            message: format!(
+                "{} is outside the plausible range (0, {MAX_IMPORTANCE_WEIGHT}]",
+                header.importance_weight
+            ),
+        });
+    }
+    finite_within(
+        header.meta_return,
+        "meta_return",
+        -MAX_ABS_RETURN,
+        MAX_ABS_RETURN,
+    )?;
     if header.episodes.is_empty() {
         return Err(WireError::Missing {
             field: "episodes".into(),
+        });
+    }
+    if header.episodes.len() > expect.max_episodes {
+        return Err(WireError::TooLarge {
+            what: "episodes".into(),
+            limit: expect.max_episodes as u64,
+            got: header.episodes.len() as u64,
         });
     }
     let episodes = header
@@ -455,13 +540,55 @@ pub fn meta_rollout_from_proto(
         .enumerate()
         .map(|(i, e)| episode_from_proto(e).map_err(|err| err.under(&format!("episodes[{i}]"))))
         .collect::<Result<Vec<_>, _>>()?;
+    for (i, e) in episodes.iter().enumerate() {
+        if e.vessels.len() > expect.n_vessels {
+            return Err(WireError::Inconsistent {
+                message: format!(
+                    "episodes[{i}] has {} vessels, the run has {} vessel slots",
+                    e.vessels.len(),
+                    expect.n_vessels
+                ),
+            });
+        }
+    }
+    // meta_return is the sum over episodes of the mean return of their policy vessels (what
+    // the worker computes); a header that states another number is refused, so the mean
+    // return the learner reports is the episodes'.
+    let implied: f64 = episodes
+        .iter()
+        .map(|e| {
+            let agents: Vec<f64> = e
+                .vessels
+                .iter()
+                .filter(|v| v.is_agent)
+                .map(|v| v.episode_return)
+                .collect();
+            if agents.is_empty() {
+                0.0
+            } else {
+                agents.iter().sum::<f64>() / agents.len() as f64
+            }
+        })
+        .sum();
+    let tolerance = META_RETURN_REL_TOLERANCE * implied.abs().max(1.0);
+    if (header.meta_return - implied).abs() > tolerance {
+        return Err(WireError::Inconsistent {
+            message: format!(
+                "meta_return {} but the episodes' policy-vessel returns add up to {implied}",
+                header.meta_return
+            ),
+        });
+    }
 
-    // The chunks.
-    let n_vessels = chunks[0].n_vessels as usize;
-    if n_vessels == 0 || n_vessels > expect.max_vessels {
-        return Err(WireError::OutOfRange {
-            field: "chunks[0].n_vessels".into(),
-            message: format!("{n_vessels} is outside 1..={}", expect.max_vessels),
+    // The chunks: every one with the run's vessel count (a batch mixes chunks of many
+    // meta-rollouts, which must agree on it).
+    let n_vessels = expect.n_vessels;
+    if chunks[0].n_vessels as usize != n_vessels {
+        return Err(WireError::Inconsistent {
+            message: format!(
+                "chunks[0]: n_vessels {} differs from the run's {n_vessels} vessel slots",
+                chunks[0].n_vessels
+            ),
         });
     }
     let rebuilt = chunks

@@ -336,13 +336,24 @@ fn too_many_chunks_or_steps_are_too_large() {
 #[test]
 fn sizes_must_match_the_receiver() {
     rejected(|b| b.chunks[1].n_vessels += 1, "inconsistent");
+    // Every chunk with another slot count than the run's (consistent among themselves) is
+    // refused here, not at update time where it would stop the learner.
+    let err = rejected(
+        |b| {
+            for c in &mut b.chunks {
+                c.n_vessels -= 1;
+            }
+        },
+        "inconsistent",
+    );
+    assert!(err.to_string().contains("vessel slots"), "{err}");
     rejected(
         |b| {
             for c in &mut b.chunks {
                 c.n_vessels = 99;
             }
         },
-        "out_of_range",
+        "inconsistent",
     );
     rejected(|b| b.chunks[0].obs_dim += 1, "inconsistent");
     rejected(|b| b.chunks[0].hidden -= 1, "inconsistent");
@@ -405,6 +416,91 @@ fn header_values_are_checked() {
     rejected(|b| header(b).agent_steps += 1, "inconsistent");
     rejected(|b| header(b).vessel_steps -= 1, "inconsistent");
     rejected(|b| header(b).episodes[0].steps += 1, "inconsistent");
+}
+
+#[test]
+fn values_outside_their_plausible_range_are_rejected() {
+    use sacmrl_proto::limits::*;
+    // Finite but absurd values of every kind the learner computes with.
+    for (what, value) in [
+        ("reward", 1e30f32),
+        ("reward", MAX_ABS_STEP_REWARD * 1.01),
+        ("prev_reward", -1e30),
+        ("behaviour_value", 1e30),
+        ("behaviour_value", -MAX_ABS_VALUE * 1.01),
+        ("behaviour_log_prob", -3e38),
+        ("behaviour_log_prob", MIN_BEHAVIOUR_LOG_PROB * 1.01),
+        ("h0", 1.5),
+        ("obs", 1e30),
+    ] {
+        let err = rejected(
+            |b| {
+                let c = &mut b.chunks[1];
+                let t = match what {
+                    "reward" => &mut c.reward,
+                    "prev_reward" => &mut c.prev_reward,
+                    "behaviour_value" => &mut c.behaviour_value,
+                    "behaviour_log_prob" => &mut c.behaviour_log_prob,
+                    "h0" => &mut c.h0,
+                    _ => &mut c.obs,
+                };
+                set_f32(t, 1, value);
+            },
+            "out_of_range",
+        );
+        assert!(
+            err.to_string().contains(&format!("chunks[1].{what}"))
+                && err.to_string().contains("flat index 1"),
+            "{what} = {value}: {err}"
+        );
+    }
+    // The bounds themselves are accepted.
+    let mut b = base();
+    set_f32(&mut b.chunks[0].reward, 0, -MAX_ABS_STEP_REWARD);
+    set_f32(&mut b.chunks[0].behaviour_value, 0, MAX_ABS_VALUE);
+    check(b, &fixture().expect).expect("values at the bounds are accepted");
+
+    // Header values.
+    rejected(|b| header(b).importance_weight = 1e300, "out_of_range");
+    rejected(
+        |b| header(b).importance_weight = MAX_IMPORTANCE_WEIGHT * 2.0,
+        "out_of_range",
+    );
+    rejected(|b| header(b).meta_return = 1e300, "out_of_range");
+    let err = rejected(|b| header(b).meta_return += 1.0, "inconsistent");
+    assert!(err.to_string().contains("meta_return"), "{err}");
+    rejected(
+        |b| header(b).episodes[0].vessels[0].episode_return = 1e300,
+        "out_of_range",
+    );
+    rejected(|b| header(b).episodes[0].duration_s = 1e300, "out_of_range");
+    rejected(
+        |b| header(b).episodes[0].vessels[0].path_length_m = 1e300,
+        "out_of_range",
+    );
+    // z of another length than the generator's.
+    let err = rejected(|b| header(b).z.push(0.5), "inconsistent");
+    assert!(err.to_string().contains("dimensions"), "{err}");
+    rejected(|b| header(b).z = vec![0.5; 100_000], "inconsistent");
+    rejected(|b| header(b).z.pop().map(|_| ()).unwrap(), "inconsistent");
+    // More episodes than a task has.
+    rejected(
+        |b| {
+            let e = header(b).episodes[0].clone();
+            let n = fixture().expect.max_episodes;
+            header(b).episodes = vec![e; n + 1];
+        },
+        "too_large",
+    );
+    // An episode with more vessels than the run's slots.
+    rejected(
+        |b| {
+            let v = header(b).episodes[0].vessels[0].clone();
+            let n = fixture().expect.n_vessels;
+            header(b).episodes[0].vessels = vec![v; n + 1];
+        },
+        "inconsistent",
+    );
 }
 
 // ----------------------------------------------------------------------------------------------

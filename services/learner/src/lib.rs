@@ -93,6 +93,13 @@ pub struct LearnerCli {
     pub metrics_listen: Option<String>,
 }
 
+/// The services the learner's health reports on (besides the whole server, `""`).
+const HEALTH_SERVICES: &[&str] = &["sacmrl.v1.Learner"];
+
+/// How long a learner whose training thread failed waits for its server to shut down before
+/// it exits anyway (open `WatchPolicy` streams can hold a graceful shutdown).
+const FAILED_EXIT_GRACE: Duration = Duration::from_secs(10);
+
 /// Largest encoded trajectory message accepted (one chunk).
 pub const MAX_TRAJECTORY_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
 
@@ -104,7 +111,9 @@ pub fn expectations(config: &TrainConfig) -> anyhow::Result<sacmrl_proto::Expect
     Ok(sacmrl_proto::Expect {
         obs_dim: config.env.obs_dim(),
         hidden: config.model.gru_hidden,
-        max_vessels: generator.max_vessels(),
+        n_vessels: generator.max_vessels(),
+        z_dim: generator.dims().len(),
+        max_episodes: config.task.episodes_per_task as usize,
         max_chunks: steps.div_ceil(chunk).max(1) * 4,
         max_chunk_steps: chunk.max(256),
     })
@@ -148,71 +157,99 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     });
     let shm_for_train = shm_cfg.clone();
     let colocated_workers = cli.colocated_workers;
+    let (health, health_server) = rt.block_on(sacmrl_runtime::health_service_with_reporter(
+        HEALTH_SERVICES,
+    ));
+    let fail_handle = rt.handle().clone();
     let trainer =
         std::thread::Builder::new()
             .name("train".into())
             .spawn(move || -> anyhow::Result<()> {
-                let restored = match train_loop::restore(&train_config, &out_dir) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        let _ = first_tx.send(Err(anyhow::anyhow!("{e:#}")));
-                        return Err(e);
-                    }
-                };
-                let threads = train_config.learner.threads_for(
-                    sacmrl_learner::learner::available_cores(),
-                    colocated_workers,
-                );
-                sacmrl_learner::learner::set_torch_threads(threads);
-                tracing::info!(threads, colocated_workers, "libtorch threads");
-                if let Some(dir) = &restored.resumed_from {
-                    tracing::info!(
-                        version = restored.learner.policy_version(),
-                        updates = restored.manifest.counters.updates,
-                        "resumed from {}",
-                        dir.display()
-                    );
-                }
-                let weights = restored.learner.weights()?;
-                let c = &restored.manifest.counters;
-                let _ = first_tx.send(Ok((
-                    Snapshot::new(&weights, c.updates)?,
-                    c.updates,
-                    [c.vessel_steps, c.agent_steps, c.episodes],
-                )));
-                let (shared, rx) = shared_rx.recv().context("learner start-up")?;
-                let mut publisher = match &shm_for_train {
-                    Some(cfg) => Some(sacmrl_shm::PolicyPublisher::open(cfg)?),
-                    None => None,
-                };
-                if let Some(p) = publisher.as_mut() {
-                    p.publish(
-                        &shared
-                            .snapshot(0)
-                            .expect("first snapshot")
-                            .proto
-                            .encode_to_vec(),
-                    )?;
-                }
-                let result = train_loop::run(
-                    &train_config,
-                    &out_dir,
-                    restored,
-                    shared.clone(),
-                    rx,
-                    handle,
-                    |snap| {
-                        if let Some(p) = publisher.as_mut()
-                            && let Err(e) = p.publish(&snap.proto.encode_to_vec())
-                        {
-                            tracing::warn!("publishing the policy over shared memory: {e}");
+                let body = move || -> anyhow::Result<()> {
+                    let restored = match train_loop::restore(&train_config, &out_dir) {
+                        Ok(r) => r,
+                        Err(e) => {
+                            let _ = first_tx.send(Err(anyhow::anyhow!("{e:#}")));
+                            return Err(e);
                         }
-                    },
-                );
+                    };
+                    let threads = train_config.learner.threads_for(
+                        sacmrl_learner::learner::available_cores(),
+                        colocated_workers,
+                    );
+                    sacmrl_learner::learner::set_torch_threads(threads);
+                    tracing::info!(threads, colocated_workers, "libtorch threads");
+                    if let Some(dir) = &restored.resumed_from {
+                        tracing::info!(
+                            version = restored.learner.policy_version(),
+                            updates = restored.manifest.counters.updates,
+                            "resumed from {}",
+                            dir.display()
+                        );
+                    }
+                    let weights = restored.learner.weights()?;
+                    let c = &restored.manifest.counters;
+                    let _ = first_tx.send(Ok((
+                        Snapshot::new(&weights, c.updates)?,
+                        c.updates,
+                        [c.vessel_steps, c.agent_steps, c.episodes],
+                    )));
+                    let (shared, rx) = shared_rx.recv().context("learner start-up")?;
+                    let mut publisher = match &shm_for_train {
+                        Some(cfg) => Some(sacmrl_shm::PolicyPublisher::open(cfg)?),
+                        None => None,
+                    };
+                    if let Some(p) = publisher.as_mut() {
+                        p.publish(
+                            &shared
+                                .snapshot(0)
+                                .expect("first snapshot")
+                                .proto
+                                .encode_to_vec(),
+                        )?;
+                    }
+                    train_loop::run(
+                        &train_config,
+                        &out_dir,
+                        restored,
+                        shared.clone(),
+                        rx,
+                        handle,
+                        |snap| {
+                            if let Some(p) = publisher.as_mut()
+                                && let Err(e) = p.publish(&snap.proto.encode_to_vec())
+                            {
+                                tracing::warn!("publishing the policy over shared memory: {e}");
+                            }
+                        },
+                    )
+                };
+                let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(body))
+                    .unwrap_or_else(|panic| {
+                        let what = panic
+                            .downcast_ref::<String>()
+                            .cloned()
+                            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                            .unwrap_or_else(|| "a panic".into());
+                        Err(anyhow::anyhow!("the training thread panicked: {what}"))
+                    });
                 if let Err(e) = &result {
-                    // A learner that cannot train must not look alive: stop the process.
+                    // A learner that cannot train must not look alive: NOT_SERVING, then stop
+                    // the process (non-zero exit), and exit for sure if streams hold it open.
                     tracing::error!("training stopped: {e:#}");
+                    fail_handle.block_on(sacmrl_runtime::set_not_serving(&health, HEALTH_SERVICES));
                     stop_on_error.trigger();
+                    let _ = std::thread::Builder::new()
+                        .name("exit-watchdog".into())
+                        .spawn(|| {
+                            std::thread::sleep(FAILED_EXIT_GRACE);
+                            eprintln!(
+                                "error: training stopped and the server did not shut down within \
+                             {} s; exiting",
+                                FAILED_EXIT_GRACE.as_secs()
+                            );
+                            std::process::exit(1);
+                        });
                 }
                 result
             })?;
@@ -256,7 +293,7 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         None => None,
     };
 
-    let served = rt.block_on(serve(&cli, shared.clone(), shutdown.clone()));
+    let served = rt.block_on(serve(&cli, shared.clone(), shutdown.clone(), health_server));
     shared.stopping.store(true, Ordering::Relaxed);
     if let Some(t) = shm_thread {
         let _ = t.join();
@@ -268,7 +305,14 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     trained
 }
 
-async fn serve(cli: &LearnerCli, shared: Arc<Shared>, shutdown: Shutdown) -> anyhow::Result<()> {
+async fn serve(
+    cli: &LearnerCli,
+    shared: Arc<Shared>,
+    shutdown: Shutdown,
+    health: tonic_health::pb::health_server::HealthServer<
+        impl tonic_health::pb::health_server::Health,
+    >,
+) -> anyhow::Result<()> {
     let (listener, addr): (_, SocketAddr) = sacmrl_runtime::bind(&cli.listen).await?;
     let refresh: sacmrl_metrics::Refresh = {
         let shared = shared.clone();
@@ -289,7 +333,6 @@ async fn serve(cli: &LearnerCli, shared: Arc<Shared>, shutdown: Shutdown) -> any
         sacmrl_runtime::write_ready_file_with_metrics(path, "learner", addr, metrics_addr)?;
     }
     tracing::info!(%addr, run_id = %cli.run_id, shm = cli.shm, "learner listening");
-    let health = sacmrl_runtime::health_service(&["sacmrl.v1.Learner"]).await;
     let api = LearnerServer::new(service::LearnerService { shared })
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);

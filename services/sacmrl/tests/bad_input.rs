@@ -9,63 +9,8 @@ use tonic::Code;
 
 use common::*;
 use sacmrl_proto::v1;
-use sacmrl_rollout::{MetaRollout, RolloutError, RolloutWorker, TaskSupplier, WorkerConfig};
-use sacmrl_scheduler::TaskSpec;
+use sacmrl_rollout::{RolloutWorker, WorkerConfig};
 use sacmrl_sim::EnvConfig;
-
-struct GrpcSupplier<'a> {
-    rt: &'a tokio::runtime::Runtime,
-    client: v1::scheduler_client::SchedulerClient<tonic::transport::Channel>,
-    env: EnvConfig,
-}
-
-impl TaskSupplier for GrpcSupplier<'_> {
-    fn next_task(&mut self) -> Result<TaskSpec, RolloutError> {
-        let reply = self
-            .rt
-            .block_on(self.client.lease(v1::LeaseRequest {
-                worker_id: "test".into(),
-                max_tasks: 1,
-            }))
-            .map_err(|e| RolloutError::Supplier(e.to_string()))?;
-        let task = &reply.into_inner().tasks[0];
-        sacmrl_proto::task_from_proto(task, &self.env)
-            .map_err(|e| RolloutError::Supplier(e.to_string()))
-    }
-}
-
-fn push(
-    rt: &tokio::runtime::Runtime,
-    addr: &str,
-    msgs: Vec<v1::TrajectoryMessage>,
-) -> Result<v1::PushReply, tonic::Status> {
-    let mut c = learner_client(addr);
-    rt.block_on(c.push_trajectories(tokio_stream::iter(msgs)))
-        .map(|r| r.into_inner())
-}
-
-fn msgs(m: &MetaRollout) -> Vec<v1::TrajectoryMessage> {
-    sacmrl_proto::messages_of(m, "test", 0)
-}
-
-fn chunk_mut(msgs: &mut [v1::TrajectoryMessage], i: usize) -> &mut v1::TrajectoryChunk {
-    match msgs[i + 1].kind.as_mut().unwrap() {
-        v1::trajectory_message::Kind::Chunk(c) => c,
-        _ => panic!("not a chunk"),
-    }
-}
-
-fn header_mut(msgs: &mut [v1::TrajectoryMessage]) -> &mut v1::MetaRolloutHeader {
-    match msgs[0].kind.as_mut().unwrap() {
-        v1::trajectory_message::Kind::Header(h) => h,
-        _ => panic!("not a header"),
-    }
-}
-
-fn set_f32(t: &mut Option<v1::Tensor>, index: usize, value: f32) {
-    let t = t.as_mut().unwrap();
-    t.data[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes());
-}
 
 #[test]
 fn each_bad_input_is_rejected_counted_and_changes_nothing() {

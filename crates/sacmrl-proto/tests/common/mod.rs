@@ -69,7 +69,12 @@ pub fn run_worker(n: usize) -> Fixture {
     let expect = Expect {
         obs_dim: env.obs_dim(),
         hidden: weights.config.gru_hidden,
-        max_vessels,
+        n_vessels: max_vessels,
+        z_dim: sacmrl_sim::generators::by_name("water-area-a")
+            .unwrap()
+            .dims()
+            .len(),
+        max_episodes: 2,
         max_chunks: 1000,
         max_chunk_steps: CHUNK_STEPS,
     };

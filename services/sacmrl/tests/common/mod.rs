@@ -9,6 +9,9 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use sacmrl_proto::v1;
+use sacmrl_rollout::{MetaRollout, RolloutError, RolloutWorker, TaskSupplier, WorkerConfig};
+use sacmrl_scheduler::TaskSpec;
+use sacmrl_sim::EnvConfig;
 
 /// The cluster tests run one at a time: each starts several CPU-hungry processes.
 pub static SERIAL: Mutex<()> = Mutex::new(());
@@ -86,6 +89,11 @@ impl Drop for Proc {
 }
 
 pub fn spawn(dir: &Path, name: &str, args: &[String]) -> Proc {
+    spawn_with_env(dir, name, args, &[])
+}
+
+/// [`spawn`] with extra environment variables.
+pub fn spawn_with_env(dir: &Path, name: &str, args: &[String], envs: &[(&str, &str)]) -> Proc {
     let log = dir.join(format!("{name}.log"));
     let f = std::fs::OpenOptions::new()
         .create(true)
@@ -97,6 +105,7 @@ pub fn spawn(dir: &Path, name: &str, args: &[String]) -> Proc {
         .current_dir(repo_root())
         .env("TMPDIR", dir)
         .env("RUST_LOG", "info")
+        .envs(envs.iter().copied())
         .stdin(Stdio::null())
         .stdout(f.try_clone().unwrap())
         .stderr(f)
@@ -175,28 +184,52 @@ pub fn start_learner(
     run_id: &str,
     listen: &str,
 ) -> (Proc, String) {
+    start_learner_with_env(dir, config, scheduler, run_id, listen, &[])
+}
+
+/// The arguments of a learner of run directory `dir/run`.
+pub fn learner_args(
+    dir: &Path,
+    config: &Path,
+    scheduler: &str,
+    run_id: &str,
+    listen: &str,
+) -> Vec<String> {
+    vec![
+        "learner".into(),
+        "--config".into(),
+        config.display().to_string(),
+        "--out".into(),
+        dir.join("run").display().to_string(),
+        "--listen".into(),
+        listen.into(),
+        "--scheduler".into(),
+        scheduler.into(),
+        "--run-id".into(),
+        run_id.into(),
+        "--worker-timeout-ms".into(),
+        "4000".into(),
+        "--ready-file".into(),
+        dir.join("learner.ready").display().to_string(),
+    ]
+}
+
+/// [`start_learner`] with extra environment variables.
+pub fn start_learner_with_env(
+    dir: &Path,
+    config: &Path,
+    scheduler: &str,
+    run_id: &str,
+    listen: &str,
+    envs: &[(&str, &str)],
+) -> (Proc, String) {
     let ready = dir.join("learner.ready");
     let _ = std::fs::remove_file(&ready);
-    let mut p = spawn(
+    let mut p = spawn_with_env(
         dir,
         "learner",
-        &[
-            "learner".into(),
-            "--config".into(),
-            config.display().to_string(),
-            "--out".into(),
-            dir.join("run").display().to_string(),
-            "--listen".into(),
-            listen.into(),
-            "--scheduler".into(),
-            scheduler.into(),
-            "--run-id".into(),
-            run_id.into(),
-            "--worker-timeout-ms".into(),
-            "4000".into(),
-            "--ready-file".into(),
-            ready.display().to_string(),
-        ],
+        &learner_args(dir, config, scheduler, run_id, listen),
+        envs,
     );
     let addr = wait_ready(dir, &ready, &mut p);
     (p, addr)
@@ -298,4 +331,132 @@ pub fn rejected(st: &v1::TrainingStatus, reason: &str) -> u64 {
         .find(|r| r.reason == reason)
         .map(|r| r.count)
         .unwrap_or(0)
+}
+
+/// A free loopback port (bound and released: a restarted learner can listen on it again).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The gRPC health of the whole server (`""`): `Some(status)` (1 = SERVING, 2 = NOT_SERVING)
+/// or `None` when it does not answer.
+pub fn health(rt: &tokio::runtime::Runtime, addr: &str) -> Option<i32> {
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect_lazy();
+    let mut c = tonic_health::pb::health_client::HealthClient::new(ch);
+    rt.block_on(async {
+        tokio::time::timeout(
+            Duration::from_secs(3),
+            c.check(tonic_health::pb::HealthCheckRequest {
+                service: String::new(),
+            }),
+        )
+        .await
+    })
+    .ok()?
+    .ok()
+    .map(|r| r.into_inner().status)
+}
+
+/// Leases tasks from the scheduler at `saddr` and runs them with the learner's current policy
+/// here, in the test, until `n` meta-rollouts finished. Returns them with the run config.
+pub fn make_rollouts(
+    rt: &tokio::runtime::Runtime,
+    saddr: &str,
+    laddr: &str,
+    n: usize,
+) -> (Vec<MetaRollout>, v1::RunConfig) {
+    let mut sched = scheduler_client(saddr);
+    let rc = rt
+        .block_on(sched.get_run_config(v1::GetRunConfigRequest {}))
+        .unwrap()
+        .into_inner();
+    let env: EnvConfig = toml::from_str::<EnvConfig>(&rc.env_toml)
+        .unwrap()
+        .resolved();
+    let mut worker_cfg: WorkerConfig = toml::from_str(&rc.worker_toml).unwrap();
+    worker_cfg.n_envs = 2;
+    let snap = rt
+        .block_on(learner_client(laddr).get_policy(v1::GetPolicyRequest { policy_version: 0 }))
+        .unwrap()
+        .into_inner();
+    let weights = sacmrl_proto::weights_of(&snap).unwrap();
+    let mut supplier = GrpcSupplier {
+        rt,
+        client: sched.clone(),
+        env: env.clone(),
+    };
+    let mut worker = RolloutWorker::new(
+        worker_cfg,
+        env,
+        rc.max_vessels as usize,
+        &weights,
+        5,
+        &mut supplier,
+    )
+    .unwrap();
+    let mut rollouts = Vec::new();
+    while rollouts.len() < n {
+        rollouts.extend(worker.step(&mut supplier).unwrap());
+    }
+    (rollouts, rc)
+}
+
+pub struct GrpcSupplier<'a> {
+    pub rt: &'a tokio::runtime::Runtime,
+    pub client: v1::scheduler_client::SchedulerClient<tonic::transport::Channel>,
+    pub env: EnvConfig,
+}
+
+impl TaskSupplier for GrpcSupplier<'_> {
+    fn next_task(&mut self) -> Result<TaskSpec, RolloutError> {
+        let reply = self
+            .rt
+            .block_on(self.client.lease(v1::LeaseRequest {
+                worker_id: "test".into(),
+                max_tasks: 1,
+            }))
+            .map_err(|e| RolloutError::Supplier(e.to_string()))?;
+        let task = &reply.into_inner().tasks[0];
+        sacmrl_proto::task_from_proto(task, &self.env)
+            .map_err(|e| RolloutError::Supplier(e.to_string()))
+    }
+}
+
+pub fn push(
+    rt: &tokio::runtime::Runtime,
+    addr: &str,
+    msgs: Vec<v1::TrajectoryMessage>,
+) -> Result<v1::PushReply, tonic::Status> {
+    let mut c = learner_client(addr);
+    rt.block_on(c.push_trajectories(tokio_stream::iter(msgs)))
+        .map(|r| r.into_inner())
+}
+
+pub fn msgs(m: &MetaRollout) -> Vec<v1::TrajectoryMessage> {
+    sacmrl_proto::messages_of(m, "test", 0)
+}
+
+pub fn chunk_mut(msgs: &mut [v1::TrajectoryMessage], i: usize) -> &mut v1::TrajectoryChunk {
+    match msgs[i + 1].kind.as_mut().unwrap() {
+        v1::trajectory_message::Kind::Chunk(c) => c,
+        _ => panic!("not a chunk"),
+    }
+}
+
+pub fn header_mut(msgs: &mut [v1::TrajectoryMessage]) -> &mut v1::MetaRolloutHeader {
+    match msgs[0].kind.as_mut().unwrap() {
+        v1::trajectory_message::Kind::Header(h) => h,
+        _ => panic!("not a header"),
+    }
+}
+
+pub fn set_f32(t: &mut Option<v1::Tensor>, index: usize, value: f32) {
+    let t = t.as_mut().unwrap();
+    t.data[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes());
 }
