@@ -126,6 +126,11 @@ pub struct LearnerConfig {
     /// oversubscribed threads made two concurrent runs on 2 cores about 5× slower here.
     #[serde(default)]
     pub torch_threads: usize,
+    /// Updates in a row whose loss, gradient or new weights were not finite after which
+    /// training stops with an error (each such update is skipped: the learner keeps its last
+    /// good weights and optimiser state, and the batch is dropped). ≥ 1. Default 5.
+    #[serde(default = "default_max_non_finite_updates")]
+    pub max_non_finite_updates: u32,
 }
 
 fn default_lr() -> f64 {
@@ -163,6 +168,9 @@ fn default_max_policy_lag() -> u64 {
 }
 fn default_truncation() -> f64 {
     1.0
+}
+fn default_max_non_finite_updates() -> u32 {
+    5
 }
 fn default_device() -> DeviceChoice {
     DeviceChoice::Auto
@@ -253,6 +261,9 @@ impl LearnerConfig {
                 self.vtrace_c_bar.to_string(),
                 "must be at most vtrace_rho_bar (V-trace's c̄ ≤ ρ̄)",
             ));
+        }
+        if self.max_non_finite_updates == 0 {
+            return Err(bad("max_non_finite_updates", "0".into(), "must be ≥ 1"));
         }
         self.inner.validate()?;
         self.outer.validate()?;

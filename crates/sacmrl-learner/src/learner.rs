@@ -68,6 +68,10 @@ pub enum LearnerError {
     Batch(String),
     #[error("checkpoint `{path}`: {message}")]
     Checkpoint { path: String, message: String },
+    /// An update produced a non-finite loss, gradient or weight; it was undone (weights,
+    /// optimiser state and sampling stream are as before it).
+    #[error("update skipped: {what} is not finite; the last good weights were restored")]
+    NonFinite { what: String },
 }
 
 pub use sacmrl_config::learner::{
@@ -256,6 +260,47 @@ impl Adam {
         }
     }
 
+    /// Deep copies of the parameters and both moments, and the step count.
+    fn copy_state(&self) -> AdamState {
+        tch::no_grad(|| AdamState {
+            params: self.params.iter().map(|(_, p, _)| p.copy()).collect(),
+            m: self.m.iter().map(Tensor::copy).collect(),
+            v: self.v.iter().map(Tensor::copy).collect(),
+            step: self.step,
+        })
+    }
+
+    /// Puts back what [`Adam::copy_state`] copied (gradients are cleared).
+    fn restore_state(&mut self, state: &AdamState) {
+        tch::no_grad(|| {
+            for (i, (_, p, _)) in self.params.iter_mut().enumerate() {
+                p.copy_(&state.params[i]);
+                self.m[i].copy_(&state.m[i]);
+                self.v[i].copy_(&state.v[i]);
+            }
+        });
+        self.step = state.step;
+        self.zero_grad();
+    }
+
+    /// The name of the first parameter or moment holding a NaN or ±inf, if any.
+    fn first_non_finite(&self) -> Option<String> {
+        tch::no_grad(|| {
+            for (i, (name, p, _)) in self.params.iter().enumerate() {
+                for (kind, t) in [
+                    ("weight", p),
+                    ("Adam m", &self.m[i]),
+                    ("Adam v", &self.v[i]),
+                ] {
+                    if t.isfinite().all().int64_value(&[]) == 0 {
+                        return Some(format!("{kind} of `{name}`"));
+                    }
+                }
+            }
+            None
+        })
+    }
+
     fn zero_grad(&mut self) {
         for (_, p, _) in &mut self.params {
             p.zero_grad();
@@ -309,6 +354,32 @@ impl Adam {
     }
 }
 
+/// A `Write` into shared memory (libtorch's stream writer takes its writer by value).
+#[derive(Debug, Clone, Default)]
+struct SharedBuffer(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl std::io::Write for SharedBuffer {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// What an update may change, copied before it so a non-finite one can be undone.
+#[derive(Debug)]
+struct AdamState {
+    params: Vec<Tensor>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: i64,
+}
+
 /// The learner: model, optimiser, counters.
 #[derive(Debug)]
 pub struct Learner {
@@ -320,6 +391,8 @@ pub struct Learner {
     updates: u64,
     rng: ChaCha8Rng,
     device: Device,
+    /// Updates undone because something became non-finite (this process's count).
+    non_finite_updates: u64,
 }
 
 /// What the losses of one chunk learn towards, each `[S_c, V]` in the chunk's layout (only the
@@ -428,6 +501,7 @@ impl Learner {
             updates: 0,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED),
             device,
+            non_finite_updates: 0,
         })
     }
 
@@ -445,6 +519,11 @@ impl Learner {
     }
     pub fn device(&self) -> Device {
         self.device
+    }
+    /// Updates this learner undid because their loss, gradient or new weights were not
+    /// finite ([`LearnerError::NonFinite`]).
+    pub fn non_finite_updates(&self) -> u64 {
+        self.non_finite_updates
     }
 
     /// The current weights for the workers, stamped with the policy version.
@@ -830,7 +909,48 @@ impl Learner {
 
     /// One update on a batch of whole meta-rollouts; `progress` ∈ [0, 1] is the share of
     /// training done (for the soft-risk α schedule).
+    ///
+    /// All or nothing: an update whose loss or gradient norm in any minibatch, or whose new
+    /// weights or Adam moments, are NaN or ±inf is undone — weights, moments, Adam's step and
+    /// the shuffling stream are put back as they were — and [`LearnerError::NonFinite`] is
+    /// returned (counted in [`Learner::non_finite_updates`]); so are the weights after any
+    /// other error. The policy version only moves on success, so non-finite weights are never
+    /// exported.
     pub fn update(
+        &mut self,
+        batch: &[MetaRollout],
+        progress: f64,
+    ) -> Result<UpdateStats, LearnerError> {
+        let good = self.adam.copy_state();
+        let rng = self.rng.clone();
+        let result = self.update_unguarded(batch, progress).and_then(|stats| {
+            match self.adam.first_non_finite() {
+                Some(what) => Err(LearnerError::NonFinite { what }),
+                None => Ok(stats),
+            }
+        });
+        match result {
+            Ok(stats) => {
+                self.policy_version += 1;
+                self.updates += 1;
+                Ok(UpdateStats {
+                    policy_version: self.policy_version,
+                    ..stats
+                })
+            }
+            Err(e) => {
+                self.adam.restore_state(&good);
+                self.rng = rng;
+                if matches!(e, LearnerError::NonFinite { .. }) {
+                    self.non_finite_updates += 1;
+                }
+                Err(e)
+            }
+        }
+    }
+
+    /// [`Learner::update`] without the undo; leaves the counters to it.
+    fn update_unguarded(
         &mut self,
         batch: &[MetaRollout],
         progress: f64,
@@ -881,10 +1001,22 @@ impl Learner {
                 }
                 let loss = self.minibatch_loss(&mb, &context)?;
                 split(&mut seconds.forward);
+                let total = loss.total.double_value(&[]);
+                if !total.is_finite() {
+                    return Err(LearnerError::NonFinite {
+                        what: format!("the minibatch loss ({total})"),
+                    });
+                }
                 self.adam.zero_grad();
                 loss.total.backward();
                 split(&mut seconds.backward);
-                stats.grad_norm += self.adam.clip_grad_norm(self.config.max_grad_norm);
+                let grad_norm = self.adam.clip_grad_norm(self.config.max_grad_norm);
+                if !grad_norm.is_finite() {
+                    return Err(LearnerError::NonFinite {
+                        what: format!("the gradient norm ({grad_norm})"),
+                    });
+                }
+                stats.grad_norm += grad_norm;
                 self.adam.step(lr_scale);
                 split(&mut seconds.optimizer);
                 stats.policy_loss += loss.policy;
@@ -918,9 +1050,6 @@ impl Learner {
         ] {
             *x /= count;
         }
-        self.policy_version += 1;
-        self.updates += 1;
-        stats.policy_version = self.policy_version;
         seconds.total = started.elapsed().as_secs_f64();
         stats.seconds = seconds;
         Ok(stats)
@@ -1034,12 +1163,16 @@ impl Learner {
             named.push((format!("adam_m.{name}"), self.adam.m[i].shallow_clone()));
             named.push((format!("adam_v.{name}"), self.adam.v[i].shallow_clone()));
         }
-        let tmp = dir.join(".learner.ot.tmp");
-        Tensor::save_multi(&named, &tmp).map_err(|e| err(e.to_string()))?;
-        std::fs::rename(&tmp, dir.join("learner.ot")).map_err(|e| err(e.to_string()))?;
+        // Serialised in memory first: writing can then only fail in Rust IO (a full disk is an
+        // error here, not an exception inside libtorch), through the one atomic-write helper.
+        let buffer = SharedBuffer::default();
+        Tensor::save_multi_to_stream(&named, buffer.clone()).map_err(|e| err(e.to_string()))?;
+        let bytes = std::mem::take(&mut *buffer.0.lock().unwrap_or_else(|p| p.into_inner()));
+        sacmrl_fs::write_atomic(&dir.join("learner.ot"), &bytes)
+            .map_err(|e| err(format!("writing learner.ot: {e}")))?;
         let counters = serde_json::json!({ "policy_version": self.policy_version, "updates": self.updates, "adam_step": self.adam.step });
-        std::fs::write(dir.join("learner.json"), counters.to_string())
-            .map_err(|e| err(e.to_string()))?;
+        sacmrl_fs::write_atomic(&dir.join("learner.json"), counters.to_string().as_bytes())
+            .map_err(|e| err(format!("writing learner.json: {e}")))?;
         Ok(())
     }
 
@@ -1503,6 +1636,93 @@ mod cuda_tests {
         let mut halfway = make();
         halfway.update(&batch, 0.5).unwrap();
         assert!(max_change(&before, &halfway.weights().unwrap()) > 0.0);
+    }
+
+    /// The parameters and both Adam moments, as host vectors by name.
+    fn optimiser_state(l: &Learner) -> Vec<(String, Vec<f32>, Vec<f32>, Vec<f32>)> {
+        l.adam
+            .params
+            .iter()
+            .enumerate()
+            .map(|(i, (name, p, _))| {
+                let host = |t: &Tensor| Vec::<f32>::try_from(t.flatten(0, -1)).unwrap();
+                (
+                    name.clone(),
+                    host(p),
+                    host(&l.adam.m[i]),
+                    host(&l.adam.v[i]),
+                )
+            })
+            .collect()
+    }
+
+    /// A batch whose rewards overflow the returns to +inf (what the admission gate refuses,
+    /// built here directly): the update is undone — weights, both Adam moments and Adam's step
+    /// as before it, the policy version unchanged, the counter moved — and the next honest
+    /// update gives exactly what it gives on a learner that never saw the bad batch.
+    #[test]
+    fn a_non_finite_update_is_undone_and_counted() {
+        let make = || {
+            let config: LearnerConfig = toml::from_str("minibatch_chunks = 8\nepochs = 2").unwrap();
+            Learner::new(model(), config, 5).unwrap()
+        };
+        let honest = batch(0);
+        let mut learner = make();
+        // One honest update first, so the moments are not zeros.
+        learner.update(&honest, 0.1).unwrap();
+        let before = optimiser_state(&learner);
+        let step_before = learner.adam.step;
+        assert!(
+            before
+                .iter()
+                .any(|(_, _, m, _)| m.iter().any(|&x| x != 0.0))
+        );
+
+        for poison in ["reward", "behaviour_value", "behaviour_log_prob"] {
+            let mut bad = batch(1);
+            for c in bad.iter_mut().flat_map(|m| &mut m.chunks) {
+                let values = match poison {
+                    "reward" => &mut c.reward,
+                    "behaviour_value" => &mut c.behaviour_value,
+                    _ => &mut c.behaviour_log_prob,
+                };
+                let x = if poison == "behaviour_log_prob" {
+                    -3e38
+                } else {
+                    3e38
+                };
+                values.iter_mut().for_each(|v| *v = x);
+            }
+            let counted = learner.non_finite_updates();
+            let err = learner.update(&bad, 0.2).unwrap_err();
+            assert!(
+                matches!(err, LearnerError::NonFinite { .. }),
+                "{poison}: {err}"
+            );
+            assert_eq!(learner.non_finite_updates(), counted + 1, "{poison}");
+            assert_eq!(learner.policy_version(), 1, "{poison}");
+            assert_eq!(learner.updates(), 1, "{poison}");
+            assert_eq!(learner.adam.step, step_before, "{poison}");
+            assert!(
+                optimiser_state(&learner) == before,
+                "{poison}: the weights or moments changed"
+            );
+            let w = learner.weights().unwrap();
+            assert!(
+                w.tensors
+                    .values()
+                    .all(|t| t.data.iter().all(|x| x.is_finite())),
+                "{poison}"
+            );
+        }
+
+        // The honest update afterwards equals that of a learner that never saw the bad ones.
+        let mut clean = make();
+        clean.update(&honest, 0.1).unwrap();
+        learner.update(&honest, 0.3).unwrap();
+        clean.update(&honest, 0.3).unwrap();
+        assert_eq!(learner.policy_version(), 2);
+        assert!(optimiser_state(&learner) == optimiser_state(&clean));
     }
 
     #[test]

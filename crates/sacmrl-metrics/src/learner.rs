@@ -82,6 +82,10 @@ pub struct LearnerMetrics {
     pub workers_connected: IntGaugeVec,
     /// Meta-rollouts dropped by the staleness rule in the training thread.
     pub stale_dropped: IntCounter,
+    /// Updates undone because their loss, gradient or weights were not finite.
+    pub non_finite_updates: IntCounter,
+    /// Checkpoint writes that failed (the previous checkpoint was kept).
+    pub checkpoint_failures: IntCounter,
     /// Seconds spent in updates.
     pub update_seconds: prometheus::Counter,
     /// Mean policy lag of the last update's batch (versions; V-trace corrects what lags).
@@ -119,6 +123,8 @@ impl LearnerMetrics {
         "sacmrl_ingest_queue_capacity",
         "sacmrl_workers_connected",
         "sacmrl_stale_dropped_total",
+        "sacmrl_learner_non_finite_updates_total",
+        "sacmrl_checkpoint_failures_total",
         "sacmrl_learner_update_seconds_total",
         "sacmrl_update_policy_lag",
         "sacmrl_update_lagged_ratio",
@@ -242,6 +248,16 @@ impl LearnerMetrics {
             stale_dropped: counter(
                 "sacmrl_stale_dropped_total",
                 "Meta-rollouts dropped by the staleness rule (max_policy_lag).",
+            )?,
+            non_finite_updates: counter(
+                "sacmrl_learner_non_finite_updates_total",
+                "Learner updates undone because their loss, gradient or weights were not finite \
+                 (the last good weights were kept).",
+            )?,
+            checkpoint_failures: counter(
+                "sacmrl_checkpoint_failures_total",
+                "Checkpoint writes that failed (a full disk, ...); the previous checkpoint was \
+                 kept and training went on.",
             )?,
             update_seconds: register(
                 &r,

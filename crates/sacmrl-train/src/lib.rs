@@ -61,4 +61,11 @@ pub enum TrainError {
     /// A [`driver::WeightsSink`] could not publish a policy version.
     #[error("publishing the policy: {0}")]
     Publish(String),
+    /// `learner.max_non_finite_updates` updates in a row were undone for a non-finite loss,
+    /// gradient or weight: training stops (the checkpoint holds the last good weights).
+    #[error(
+        "training stopped: {in_a_row} updates in a row were not finite (the last: {what}); \
+         the checkpoint holds the last good weights"
+    )]
+    NonFinite { in_a_row: u32, what: String },
 }
