@@ -25,7 +25,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use sacmrl_infer::PolicyWeights;
-use sacmrl_learner::learner::{Learner, UpdateStats};
+use sacmrl_learner::learner::{Learner, LearnerError, UpdateStats};
 use sacmrl_rollout::MetaRollout;
 use sacmrl_scheduler::SchedulerState;
 use sacmrl_sim::generators::ScenarioGenerator;
@@ -130,6 +130,11 @@ pub trait ProgressSink {
     fn on_stale(&mut self, _dropped: u64) {}
     /// A checkpoint was written to `dir`.
     fn on_checkpoint(&mut self, _dir: &Path, _manifest: &Manifest) {}
+    /// An update was undone because its loss, gradient or weights were not finite (its batch
+    /// is dropped); `in_a_row` counts such updates since the last good one.
+    fn on_non_finite(&mut self, _in_a_row: u32) {}
+    /// Writing a checkpoint failed (the previous one is kept; training goes on).
+    fn on_checkpoint_failed(&mut self, _error: &TrainError) {}
 }
 
 impl<F: FnMut(&Progress)> ProgressSink for F {
@@ -286,9 +291,7 @@ pub fn open_training_csv(
     if let Ok(text) = std::fs::read_to_string(&path) {
         let (kept, dropped) = cut_csv(&text, keep_updates, &mut curve);
         if dropped > 0 {
-            let tmp = out_dir.join(format!(".{TRAINING_CSV}.tmp"));
-            std::fs::write(&tmp, kept).map_err(|e| io_err(&tmp, e))?;
-            std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
+            sacmrl_fs::write_atomic(&path, kept.as_bytes()).map_err(|e| io_err(&path, e))?;
             tracing::info!(
                 rows = dropped,
                 "dropped the rows of {} after update {keep_updates} (not in the checkpoint)",
@@ -397,12 +400,29 @@ pub fn drive(
     };
     let csv_path = out_dir.join(TRAINING_CSV);
     let generator = config.task.generator()?;
+    let checkpoint_dir = out_dir.join(CHECKPOINT);
+    // A run directory with rows in training.csv always has a checkpoint: the state this
+    // drive starts from is saved first unless `checkpoint/` already holds it (it does not
+    // after a fresh start, or after a resume that fell back to `checkpoint.old/` or to an
+    // interrupted swap), so a restart that finds rows but no checkpoint knows something was
+    // lost (`checkpoint::newest_verified`) and a damaged `checkpoint/` is replaced at once.
+    let holds_start = checkpoint::verify(&checkpoint_dir).is_ok_and(|m| {
+        m.counters == manifest.counters && m.policy_version == manifest.policy_version
+    });
+    if !holds_start {
+        checkpoint::write(
+            out_dir,
+            config,
+            learner,
+            &manifest,
+            scheduler.state().as_ref(),
+        )?;
+    }
     let (mut csv, mut curve) = open_training_csv(
         out_dir,
         manifest.counters.updates,
         &csv_header(generator.as_ref()),
     )?;
-    let checkpoint_dir = out_dir.join(CHECKPOINT);
     let started = Instant::now();
     let start_vessel_steps = manifest.counters.vessel_steps;
     let total = config.run.updates;
@@ -418,6 +438,7 @@ pub fn drive(
     let mut history = Vec::new();
     let mut last = Progress::default();
     let (mut total_update_seconds, mut total_wait_seconds) = (0.0, 0.0);
+    let mut non_finite_in_a_row = 0u32;
 
     'updates: while manifest.counters.updates < total {
         let wait_started = Instant::now();
@@ -438,7 +459,37 @@ pub fn drive(
         total_wait_seconds += wait_started.elapsed().as_secs_f64();
         let update_started = Instant::now();
         let batch: Vec<MetaRollout> = pending.drain(..n_batch).collect();
-        let stats = learner.update(&batch, manifest.counters.updates as f64 / total as f64)?;
+        let stats = match learner.update(&batch, manifest.counters.updates as f64 / total as f64) {
+            Ok(stats) => stats,
+            Err(LearnerError::NonFinite { what }) => {
+                // The learner put its last good weights back: nothing is published or saved,
+                // the batch is dropped.
+                non_finite_in_a_row += 1;
+                progress.on_non_finite(non_finite_in_a_row);
+                let limit = config.learner.max_non_finite_updates;
+                tracing::warn!(
+                    in_a_row = non_finite_in_a_row,
+                    limit,
+                    "update skipped: {what} is not finite (its {} meta-rollouts are dropped)",
+                    batch.len()
+                );
+                if non_finite_in_a_row >= limit {
+                    // Stop loudly, with the last good state saved.
+                    if saved.as_ref() != Some(&manifest) {
+                        let _ = save(
+                            out_dir, config, learner, &manifest, &curve, scheduler, progress,
+                        );
+                    }
+                    return Err(TrainError::NonFinite {
+                        in_a_row: non_finite_in_a_row,
+                        what,
+                    });
+                }
+                continue 'updates;
+            }
+            Err(e) => return Err(e.into()),
+        };
+        non_finite_in_a_row = 0;
         manifest.counters.updates += 1;
         let (episodes, collision_rate, success_rate) = batch_progress(&batch);
         let families = family_progress(&batch, generator.as_ref());
@@ -481,10 +532,11 @@ pub fn drive(
         curve.push(CurvePoint::from(&last));
         history.push(last.clone());
         drawn = false;
-        if c.updates.is_multiple_of(every) || c.updates == total {
-            save(
+        if (c.updates.is_multiple_of(every) || c.updates == total)
+            && save(
                 out_dir, config, learner, &manifest, &curve, scheduler, progress,
-            )?;
+            )
+        {
             saved = Some(manifest.clone());
             drawn = true;
         }
@@ -493,7 +545,7 @@ pub fn drive(
     if saved.as_ref() != Some(&manifest) {
         save(
             out_dir, config, learner, &manifest, &curve, scheduler, progress,
-        )?;
+        );
     } else if !drawn {
         draw_curves(&curve, out_dir);
     }
@@ -519,7 +571,9 @@ fn draw_curves(curve: &[CurvePoint], out_dir: &Path) {
     }
 }
 
-/// A checkpoint (with the scheduler's state where it gives one) and the figures.
+/// A checkpoint (with the scheduler's state where it gives one) and the figures; whether the
+/// checkpoint was written. A failed write (a full disk) keeps the previous checkpoint, is
+/// logged and reported to `progress`, and training goes on: the next cadence tries again.
 fn save(
     out_dir: &Path,
     config: &TrainConfig,
@@ -528,9 +582,20 @@ fn save(
     curve: &[CurvePoint],
     scheduler: &mut dyn SchedulerLink,
     progress: &mut dyn ProgressSink,
-) -> Result<(), TrainError> {
+) -> bool {
     let state = scheduler.state();
-    let dir = checkpoint::write(out_dir, config, learner, manifest, state.as_ref())?;
+    let dir = match checkpoint::write(out_dir, config, learner, manifest, state.as_ref()) {
+        Ok(dir) => dir,
+        Err(error) => {
+            tracing::error!(
+                update = manifest.counters.updates,
+                "writing the checkpoint failed, the previous one is kept and training goes \
+                 on: {error}"
+            );
+            progress.on_checkpoint_failed(&error);
+            return false;
+        }
+    };
     draw_curves(curve, out_dir);
     tracing::debug!(
         update = manifest.counters.updates,
@@ -538,7 +603,7 @@ fn save(
         "checkpoint written"
     );
     progress.on_checkpoint(&dir, manifest);
-    Ok(())
+    true
 }
 
 #[cfg(test)]

@@ -1122,9 +1122,7 @@ fn write_file(path: &Path, contents: &[u8]) -> Result<(), TrainError> {
         path: path.display().to_string(),
         message: e.to_string(),
     };
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, contents).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    sacmrl_fs::write_atomic(path, contents).map_err(io)
 }
 
 /// Writes suite.json, suite.md and, per column and family, `<column>/<family>/maps.json` (every

@@ -135,8 +135,22 @@ struct Status<'a> {
     shared: &'a Shared,
 }
 
+/// Test hook: the training thread panics after this many updates of the run, so that fault
+/// tests can see what a failed training thread does to the process (health, exit code).
+pub const PANIC_AFTER_UPDATES_ENV: &str = "SACMRL_TEST_PANIC_AFTER_UPDATES";
+
 impl ProgressSink for Status<'_> {
     fn on_update(&mut self, p: &Progress) {
+        if std::env::var(PANIC_AFTER_UPDATES_ENV)
+            .ok()
+            .and_then(|v| v.parse::<u64>().ok())
+            .is_some_and(|n| p.update >= n)
+        {
+            panic!(
+                "test hook {PANIC_AFTER_UPDATES_ENV}: panicking after update {}",
+                p.update
+            );
+        }
         record_update_metrics(&self.shared.metrics, &p.stats, p.update_seconds);
         *self.shared.progress.lock().expect("progress lock") = TrainProgress {
             updates: p.update,
@@ -154,6 +168,14 @@ impl ProgressSink for Status<'_> {
 
     fn on_stale(&mut self, _dropped: u64) {
         self.shared.metrics.stale_dropped.inc();
+    }
+
+    fn on_non_finite(&mut self, _in_a_row: u32) {
+        self.shared.metrics.non_finite_updates.inc();
+    }
+
+    fn on_checkpoint_failed(&mut self, _error: &TrainError) {
+        self.shared.metrics.checkpoint_failures.inc();
     }
 
     fn on_checkpoint(&mut self, dir: &Path, manifest: &Manifest) {

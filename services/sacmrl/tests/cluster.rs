@@ -345,6 +345,7 @@ fn train_leaves_the_same_run_directory_in_the_cluster_and_in_process() {
     run_to_end(d, "train-in-process", &args);
 
     let checkpoint_files = [
+        "checksums.json",
         "config.toml",
         "learner.json",
         "learner.ot",

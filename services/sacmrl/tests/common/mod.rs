@@ -460,3 +460,19 @@ pub fn set_f32(t: &mut Option<v1::Tensor>, index: usize, value: f32) {
     let t = t.as_mut().unwrap();
     t.data[index * 4..index * 4 + 4].copy_from_slice(&value.to_le_bytes());
 }
+
+/// [`Proc::terminate`] while `rt` keeps running: a server's graceful shutdown waits for its
+/// clients' HTTP/2 connections to acknowledge it, and the test's own (idle) clients live on
+/// `rt`, which must be polled for that.
+pub fn terminate_driving(rt: &tokio::runtime::Runtime, proc: &mut Proc, timeout: Duration) -> bool {
+    let mut owned = Proc {
+        name: proc.name.clone(),
+        child: proc.child.take(),
+        log: proc.log.clone(),
+    };
+    rt.block_on(async move {
+        tokio::task::spawn_blocking(move || owned.terminate(timeout))
+            .await
+            .expect("terminate")
+    })
+}
