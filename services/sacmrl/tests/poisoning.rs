@@ -220,5 +220,8 @@ fn poisoned_pushes_are_refused_and_the_learner_trains_on() {
         "{}",
         learner.log_text()
     );
-    assert!(learner.terminate(Duration::from_secs(60)), "unclean exit");
+    assert!(
+        terminate_driving(&rt, &mut learner, Duration::from_secs(60)),
+        "unclean exit"
+    );
 }
