@@ -1638,8 +1638,11 @@ mod cuda_tests {
         assert!(max_change(&before, &halfway.weights().unwrap()) > 0.0);
     }
 
+    /// A parameter's name, values and both Adam moments, on the host.
+    type HostState = (String, Vec<f32>, Vec<f32>, Vec<f32>);
+
     /// The parameters and both Adam moments, as host vectors by name.
-    fn optimiser_state(l: &Learner) -> Vec<(String, Vec<f32>, Vec<f32>, Vec<f32>)> {
+    fn optimiser_state(l: &Learner) -> Vec<HostState> {
         l.adam
             .params
             .iter()

@@ -257,6 +257,22 @@ fn a_damaged_or_contradicting_scheduler_state_file_is_refused_at_start() {
         ..Default::default()
     }))
     .unwrap();
+    // An implausible score is refused and changes nothing (the lease stays outstanding: see
+    // the restored state below).
+    let err = rt
+        .block_on(c.report(sacmrl_proto::v1::ReportRequest {
+            task_id: tasks[0].task_id,
+            meta_return: 1e300,
+            worker_id: "t".into(),
+            ..Default::default()
+        }))
+        .unwrap_err();
+    assert_eq!(
+        err.code(),
+        tonic::Code::InvalidArgument,
+        "{}",
+        err.message()
+    );
     assert!(terminate_driving(&rt, &mut s, Duration::from_secs(30)));
     let good = std::fs::read_to_string(&state_file).unwrap();
     let scheduler_args = |listen: &str| -> Vec<String> {

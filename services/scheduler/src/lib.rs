@@ -300,6 +300,15 @@ impl SchedulerApi for SchedulerService {
                 req.meta_return
             )));
         }
+        // The same plausible range as the learner's admission gate: a score far outside it
+        // would dominate the CEM's weighted quantile and refit.
+        let limit = sacmrl_proto::limits::MAX_ABS_RETURN;
+        if req.meta_return.abs() > limit {
+            return Err(Status::invalid_argument(format!(
+                "meta_return {} is outside the plausible range [-{limit}, {limit}]",
+                req.meta_return
+            )));
+        }
         let (round_completed, round) = {
             let mut g = self.inner.lock().expect("scheduler lock");
             if !g.scheduler.is_leased(req.task_id) {
