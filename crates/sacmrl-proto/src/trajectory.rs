@@ -554,22 +554,7 @@ pub fn meta_rollout_from_proto(
     // meta_return is the sum over episodes of the mean return of their policy vessels (what
     // the worker computes); a header that states another number is refused, so the mean
     // return the learner reports is the episodes'.
-    let implied: f64 = episodes
-        .iter()
-        .map(|e| {
-            let agents: Vec<f64> = e
-                .vessels
-                .iter()
-                .filter(|v| v.is_agent)
-                .map(|v| v.episode_return)
-                .collect();
-            if agents.is_empty() {
-                0.0
-            } else {
-                agents.iter().sum::<f64>() / agents.len() as f64
-            }
-        })
-        .sum();
+    let implied = sacmrl_rollout::meta_return(&episodes);
     let tolerance = META_RETURN_REL_TOLERANCE * implied.abs().max(1.0);
     if (header.meta_return - implied).abs() > tolerance {
         return Err(WireError::Inconsistent {

@@ -627,16 +627,11 @@ impl sacmrl_sim::episode::ActionChooser for PolicyChooser {
     }
 }
 
-fn finish_meta_rollout(
-    task: TaskSpec,
-    rec: Recording,
-    episodes: Vec<EpisodeSummary>,
-    v_n: usize,
-    obs_dim: usize,
-    hidden: usize,
-    chunk_steps: usize,
-) -> MetaRollout {
-    let meta_return = episodes
+/// A meta-rollout's return (`MetaRollout::meta_return`, the task's score): the sum over its
+/// episodes of the mean return of their policy vessels (0 for an episode without one). The
+/// learner's admission recomputes it from the pushed episodes with this same function.
+pub fn meta_return(episodes: &[EpisodeSummary]) -> f64 {
+    episodes
         .iter()
         .map(|ep| {
             let agents: Vec<f64> = ep
@@ -651,7 +646,19 @@ fn finish_meta_rollout(
                 agents.iter().sum::<f64>() / agents.len() as f64
             }
         })
-        .sum();
+        .sum()
+}
+
+fn finish_meta_rollout(
+    task: TaskSpec,
+    rec: Recording,
+    episodes: Vec<EpisodeSummary>,
+    v_n: usize,
+    obs_dim: usize,
+    hidden: usize,
+    chunk_steps: usize,
+) -> MetaRollout {
+    let meta_return = meta_return(&episodes);
     let agent_steps = rec.active.iter().filter(|&&a| a > 0.5).count() as u64;
     let mut chunks = Vec::new();
     let mut start = 0;
