@@ -4,38 +4,13 @@
 //! directory that shows a run happened but holds no loadable checkpoint.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
 use sacmrl_train::checkpoint::{self, Manifest, Resume};
 use sacmrl_train::driver::ProgressSink;
 use sacmrl_train::{Progress, TrainConfig, TrainError, train};
 
-/// One at a time: libtorch's random generator is one per process.
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn repo_root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .and_then(Path::parent)
-        .expect("crates/<name> lives two levels down")
-}
-
-/// A small config with a checkpoint after every update.
-fn small_config(updates: u64) -> TrainConfig {
-    let mut c = TrainConfig::load(&repo_root().join("configs/train.toml")).unwrap();
-    c.run.updates = updates;
-    c.run.checkpoint_every_updates = 1;
-    c.learner.meta_rollouts_per_update = 4;
-    c.learner.epochs = 1;
-    c.worker.n_envs = 4;
-    c.sampler
-        .insert("batch_size".into(), toml::Value::Integer(4));
-    c
-}
+mod common;
+use common::{serial, small_config};
 
 /// The disk of `out` is full from update `from` to before update `to`.
 struct FullDisk {
@@ -65,7 +40,7 @@ fn a_full_disk_keeps_the_previous_checkpoint_and_training_goes_on() {
     let _g = serial();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let config = small_config(6);
+    let config = small_config(6, 1);
     let mut sink = FullDisk {
         out: out.clone(),
         from: 2,
@@ -121,7 +96,7 @@ fn resume_takes_the_newest_checkpoint_that_verifies() {
     let _g = serial();
     let dir = tempfile::tempdir().unwrap();
     let base = dir.path().join("base");
-    let config = small_config(3);
+    let config = small_config(3, 1);
     train(&config, &base, None, &mut |_: &Progress| {}).unwrap();
     let case = |name: &str, damage: &dyn Fn(&Path)| -> Result<(u64, Manifest), TrainError> {
         let out = dir.path().join(name);
@@ -232,7 +207,7 @@ fn adding_the_scheduler_state_keeps_the_checkpoint_verified() {
     let _g = serial();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let config = small_config(2);
+    let config = small_config(2, 1);
     train(&config, &out, None, &mut |_: &Progress| {}).unwrap();
     let ck = out.join(checkpoint::CHECKPOINT);
     let state = checkpoint::read_scheduler_state(&ck).unwrap().unwrap();

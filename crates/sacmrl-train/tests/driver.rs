@@ -16,33 +16,8 @@ use sacmrl_train::driver::{
 use sacmrl_train::trainer::SharedScheduler;
 use sacmrl_train::{Progress, TrainConfig, TrainError, train};
 
-/// Runs one at a time: libtorch's random generator, which seeds a learner's initial weights,
-/// is one per process.
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn repo_root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .and_then(Path::parent)
-        .expect("crates/<name> lives two levels down")
-}
-
-/// The default config made small: 4 meta-rollouts per update, a CEM round every 4 reports.
-fn small_config(updates: u64) -> TrainConfig {
-    let mut c = TrainConfig::load(&repo_root().join("configs/train.toml")).unwrap();
-    c.run.updates = updates;
-    c.run.checkpoint_every_updates = 2;
-    c.learner.meta_rollouts_per_update = 4;
-    c.learner.epochs = 1;
-    c.worker.n_envs = 4;
-    c.sampler
-        .insert("batch_size".into(), toml::Value::Integer(4));
-    c
-}
+mod common;
+use common::{serial, small_config};
 
 /// `training.csv` without the timing column (vessel_steps_per_sec).
 fn csv_without_timing(dir: &Path) -> Vec<Vec<String>> {
@@ -75,7 +50,7 @@ fn read(path: &Path) -> Vec<u8> {
 #[test]
 fn lockstep_runs_are_bit_reproducible_and_leave_the_documented_run_directory() {
     let _g = serial();
-    let config = small_config(4);
+    let config = small_config(4, 2);
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     for dir in [&a, &b] {
         train(&config, dir.path(), None, &mut |_: &Progress| {}).unwrap();
@@ -269,7 +244,7 @@ fn drive_until(
 #[test]
 fn a_stopped_source_is_checkpointed_and_the_service_rule_resumes_from_it() {
     let _g = serial();
-    let mut config = small_config(5);
+    let mut config = small_config(5, 2);
     config.learner.max_policy_lag = 0;
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path();

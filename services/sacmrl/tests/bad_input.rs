@@ -9,8 +9,6 @@ use tonic::Code;
 
 use common::*;
 use sacmrl_proto::v1;
-use sacmrl_rollout::{RolloutWorker, WorkerConfig};
-use sacmrl_sim::EnvConfig;
 
 #[test]
 fn each_bad_input_is_rejected_counted_and_changes_nothing() {
@@ -30,39 +28,7 @@ fn each_bad_input_is_rejected_counted_and_changes_nothing() {
     let (_l, laddr) = start_learner(d, &cfg, &saddr, &run, "127.0.0.1:0");
 
     // Real meta-rollouts of leased tasks, made here with the learner's policy.
-    let mut sched = scheduler_client(&saddr);
-    let rc = rt
-        .block_on(sched.get_run_config(v1::GetRunConfigRequest {}))
-        .unwrap()
-        .into_inner();
-    let env: EnvConfig = toml::from_str::<EnvConfig>(&rc.env_toml)
-        .unwrap()
-        .resolved();
-    let mut worker_cfg: WorkerConfig = toml::from_str(&rc.worker_toml).unwrap();
-    worker_cfg.n_envs = 2;
-    let snap = rt
-        .block_on(learner_client(&laddr).get_policy(v1::GetPolicyRequest { policy_version: 0 }))
-        .unwrap()
-        .into_inner();
-    let weights = sacmrl_proto::weights_of(&snap).unwrap();
-    let mut supplier = GrpcSupplier {
-        rt: &rt,
-        client: sched.clone(),
-        env: env.clone(),
-    };
-    let mut worker = RolloutWorker::new(
-        worker_cfg,
-        env,
-        rc.max_vessels as usize,
-        &weights,
-        5,
-        &mut supplier,
-    )
-    .unwrap();
-    let mut rollouts = Vec::new();
-    while rollouts.len() < 6 {
-        rollouts.extend(worker.step(&mut supplier).unwrap());
-    }
+    let (rollouts, rc) = make_rollouts(&rt, &saddr, &laddr, 6);
     let good = &rollouts[0];
     assert!(
         good.chunks.len() >= 2,

@@ -275,19 +275,7 @@ fn a_damaged_or_contradicting_scheduler_state_file_is_refused_at_start() {
     );
     assert!(terminate_driving(&rt, &mut s, Duration::from_secs(30)));
     let good = std::fs::read_to_string(&state_file).unwrap();
-    let scheduler_args = |listen: &str| -> Vec<String> {
-        vec![
-            "scheduler".into(),
-            "--config".into(),
-            cfg.display().to_string(),
-            "--listen".into(),
-            listen.into(),
-            "--state-file".into(),
-            state_file.display().to_string(),
-            "--run-id".into(),
-            run.clone(),
-        ]
-    };
+    let argv = |listen: &str| scheduler_args(&cfg, listen, &state_file, &run);
     // A lease that names the already-scored task.
     let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
     let leases = v["scheduler"]["leases"].as_array_mut().unwrap();
@@ -295,7 +283,7 @@ fn a_damaged_or_contradicting_scheduler_state_file_is_refused_at_start() {
     dup["task_id"] = tasks[1].task_id.into();
     leases.push(dup);
     std::fs::write(&state_file, v.to_string()).unwrap();
-    let mut p = spawn(d, "scheduler-contradicting", &scheduler_args("127.0.0.1:0"));
+    let mut p = spawn(d, "scheduler-contradicting", &argv("127.0.0.1:0"));
     assert!(!wait_exit(&mut p, Duration::from_secs(30)).success());
     let log = p.log_text();
     assert!(
@@ -306,7 +294,7 @@ fn a_damaged_or_contradicting_scheduler_state_file_is_refused_at_start() {
     );
     // Truncated bytes.
     std::fs::write(&state_file, &good[..good.len() / 2]).unwrap();
-    let mut p = spawn(d, "scheduler-truncated", &scheduler_args("127.0.0.1:0"));
+    let mut p = spawn(d, "scheduler-truncated", &argv("127.0.0.1:0"));
     assert!(!wait_exit(&mut p, Duration::from_secs(30)).success());
     assert!(
         p.log_text().contains("scheduler-state.json"),
@@ -479,21 +467,14 @@ fn a_full_disk_does_not_fail_applied_reports_and_the_rounds_survive_a_kill() {
     let state_file = disk.join("scheduler-state.json");
     let ready = d.join("scheduler.ready");
     let args = |listen: &str| -> Vec<String> {
-        vec![
-            "scheduler".into(),
-            "--config".into(),
-            cfg.display().to_string(),
-            "--listen".into(),
-            listen.into(),
-            "--state-file".into(),
-            state_file.display().to_string(),
-            "--run-id".into(),
-            run.clone(),
+        let mut a = scheduler_args(&cfg, listen, &state_file, &run);
+        a.extend([
             "--persist-every-ms".into(),
             "100".into(),
             "--ready-file".into(),
             ready.display().to_string(),
-        ]
+        ]);
+        a
     };
     let listen = format!("127.0.0.1:{}", free_port());
     let mut s = spawn(d, "scheduler", &args(&listen));

@@ -139,6 +139,21 @@ fn wait_ready(dir: &Path, ready: &Path, proc: &mut Proc) -> String {
     }
 }
 
+/// The scheduler role's arguments every test gives: config, listen address, state file, run id.
+pub fn scheduler_args(config: &Path, listen: &str, state_file: &Path, run_id: &str) -> Vec<String> {
+    vec![
+        "scheduler".into(),
+        "--config".into(),
+        config.display().to_string(),
+        "--listen".into(),
+        listen.into(),
+        "--state-file".into(),
+        state_file.display().to_string(),
+        "--run-id".into(),
+        run_id.into(),
+    ]
+}
+
 pub fn start_scheduler(dir: &Path, config: &Path, lease_ms: u64, run_id: &str) -> (Proc, String) {
     start_scheduler_at(dir, config, lease_ms, run_id, "127.0.0.1:0")
 }
@@ -156,22 +171,17 @@ pub fn start_scheduler_at(
         dir,
         "scheduler",
         &[
-            "scheduler".into(),
-            "--config".into(),
-            config.display().to_string(),
-            "--listen".into(),
-            listen.into(),
-            "--state-file".into(),
-            dir.join("scheduler-state.json").display().to_string(),
-            "--run-id".into(),
-            run_id.into(),
-            "--lease-ms".into(),
-            lease_ms.to_string(),
-            "--persist-every-ms".into(),
-            "100".into(),
-            "--ready-file".into(),
-            ready.display().to_string(),
-        ],
+            scheduler_args(config, listen, &dir.join("scheduler-state.json"), run_id),
+            vec![
+                "--lease-ms".into(),
+                lease_ms.to_string(),
+                "--persist-every-ms".into(),
+                "100".into(),
+                "--ready-file".into(),
+                ready.display().to_string(),
+            ],
+        ]
+        .concat(),
     );
     let addr = wait_ready(dir, &ready, &mut p);
     (p, addr)
