@@ -28,6 +28,8 @@ fn main() {
         .build_client(true)
         .build_server(true)
         .emit_rerun_if_changed(false)
+        // Bad request bytes are INVALID_ARGUMENT, not INTERNAL (src/codec.rs).
+        .codec_path("crate::codec::SacmrlCodec")
         .compile_fds(fds)
         .unwrap_or_else(|e| panic!("generating code for {}: {e}", proto_path.display()));
 }

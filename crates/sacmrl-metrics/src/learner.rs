@@ -20,7 +20,7 @@ pub const TRANSPORTS: [&str; 2] = ["shm", "grpc"];
 pub const LOSS_KINDS: [&str; 5] = ["policy", "value", "entropy", "sgmra", "gate"];
 /// Reasons the learner rejects an input for (label `reason` of `sacmrl_rejected_total`): the
 /// admission gate's and `sacmrl_proto::WireError::reason`'s. Others are counted as `other`.
-pub const REJECT_REASONS: [&str; 14] = [
+pub const REJECT_REASONS: [&str; 19] = [
     "missing",
     "shape",
     "inconsistent",
@@ -34,6 +34,11 @@ pub const REJECT_REASONS: [&str; 14] = [
     "stale_policy_version",
     "scheduler_unavailable",
     "unknown_task",
+    "not_lease_owner",
+    "lease_mismatch",
+    "duplicate_task",
+    "busy",
+    "timeout",
     "other",
 ];
 

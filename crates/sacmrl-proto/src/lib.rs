@@ -17,6 +17,8 @@
 //!   lease and staleness checks. A meta-rollout is rebuilt whole or rejected whole. Every
 //!   number is held to a documented plausible range ([`limits`]) so that no pushed value can
 //!   make an update overflow, and every chunk has the run's vessel count.
+//! - Every service and client uses [`codec::SacmrlCodec`]: prost's codec, but request bytes
+//!   that do not decode are INVALID_ARGUMENT, never INTERNAL.
 //! - Errors are one [`WireError`] enum whose field paths name what is wrong
 //!   (`chunks[2].obs`); [`WireError::reason`] is a bounded metric label and
 //!   [`WireError::to_status`] the gRPC status (INVALID_ARGUMENT, or RESOURCE_EXHAUSTED for size
@@ -30,6 +32,7 @@
 //! Non-goals: transports, servers and clients' connection logic (the services own them), and
 //! checks that need the learner's or the scheduler's state (leases, policy staleness).
 
+pub mod codec;
 mod error;
 pub mod limits;
 pub mod net;

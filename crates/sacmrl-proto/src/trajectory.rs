@@ -6,7 +6,7 @@ use sacmrl_sim::{Controller, EpisodeSummary, N_ACTIONS, Outcome, VesselOutcome};
 
 use crate::WireError;
 use crate::limits::{
-    MAX_ABS_HIDDEN, MAX_ABS_OBS, MAX_ABS_RETURN, MAX_ABS_STEP_REWARD, MAX_ABS_VALUE,
+    MAX_NAME_BYTES, check_name, check_worker_id, MAX_ABS_HIDDEN, MAX_ABS_OBS, MAX_ABS_RETURN, MAX_ABS_STEP_REWARD, MAX_ABS_VALUE,
     MAX_DURATION_S, MAX_IMPORTANCE_WEIGHT, MAX_PATH_LENGTH_M, META_RETURN_REL_TOLERANCE,
     MIN_BEHAVIOUR_LOG_PROB,
 };
@@ -108,7 +108,8 @@ pub fn episode_to_proto(e: &EpisodeSummary) -> v1::EpisodeOutcome {
 }
 
 /// An episode back from the wire, with `env_index` 0 (it is not on the wire). Rejects an
-/// episode without vessels, an unknown controller name, an UNSPECIFIED or unknown outcome,
+/// episode without vessels, names (scenario, vessel, controller, collided_with) over
+/// [`MAX_NAME_BYTES`] or with control characters, an unknown controller name, an UNSPECIFIED or unknown outcome,
 /// non-finite returns, durations and path lengths or ones outside their plausible ranges
 /// ([`crate::limits`]), and a NaN or negative `min_separation_m` (which is +inf when no other
 /// vessel was present, so +inf is accepted).
@@ -119,9 +120,13 @@ pub fn episode_from_proto(e: &v1::EpisodeOutcome) -> Result<EpisodeSummary, Wire
         });
     }
     let duration_s = finite_within(e.duration_s, "duration_s", 0.0, MAX_DURATION_S)?;
+    check_name(&e.scenario, "scenario", MAX_NAME_BYTES)?;
     let mut vessels = Vec::with_capacity(e.vessels.len());
     for (j, v) in e.vessels.iter().enumerate() {
         let field = |name: &str| format!("vessels[{j}].{name}");
+        check_name(&v.name, &field("name"), MAX_NAME_BYTES)?;
+        check_name(&v.controller, &field("controller"), MAX_NAME_BYTES)?;
+        check_name(&v.collided_with, &field("collided_with"), MAX_NAME_BYTES)?;
         let controller = Controller::parse(&v.controller).map_err(|err| WireError::OutOfRange {
             field: field("controller"),
             message: err.to_string(),
@@ -488,11 +493,7 @@ pub fn meta_rollout_from_proto(
     }
 
     // The header.
-    if header.worker_id.is_empty() {
-        return Err(WireError::Missing {
-            field: "worker_id".into(),
-        });
-    }
+    check_worker_id(&header.worker_id)?;
     if header.z.is_empty() {
         return Err(WireError::Missing { field: "z".into() });
     }

@@ -9,10 +9,17 @@
 //!   only, so importance weights stay exact (a fixed dimension has no proposal to correct for).
 //! - A task's scenario seed is derived from the run seed and the task id, so a task is the same
 //!   scenario wherever and whenever it runs (a re-issued lease replays the same scenario).
+//! - A lease belongs to the worker id that took it ([`Scheduler::lease_next_for`],
+//!   [`Scheduler::owner`]); the service refuses reports and abandons from anyone else. An
+//!   empty owner (the in-process trainer, state files written before owners existed) is
+//!   nobody's: anyone may report it.
+//! - Lease bookkeeping is O(log n): leases by task id, an index ordered by (deadline, task id)
+//!   for the next expired lease, and a count per owner. [`LeaseLimits`] caps the leases
+//!   outstanding in total and per owner ([`SchedulerError::LeaseLimit`]).
 //!
 //! Non-goals: transport, persistence files (the state is serde; services write it), metrics.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
@@ -32,6 +39,9 @@ pub enum SchedulerError {
     Config { field: String, message: String },
     #[error("task {task_id} is not leased (unknown, already reported or forgotten)")]
     NotLeased { task_id: u64 },
+    /// A lease cap ([`LeaseLimits`]) would be exceeded; nothing was leased.
+    #[error("{0}")]
+    LeaseLimit(String),
     /// A saved state that contradicts itself (refused by [`Scheduler::restore`]).
     #[error("the saved scheduler state contradicts itself: {0}")]
     InvalidState(String),
@@ -89,6 +99,77 @@ pub struct TaskSpec {
 struct Lease {
     task_id: u64,
     deadline_ms: u64,
+    /// The worker id that holds the lease; empty: nobody's (see the module docs).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    worker: String,
+}
+
+/// Caps on outstanding leases (expired ones included until they are re-issued or reported).
+/// The service sets them from its command line (defaults and reasons in
+/// `sacmrl_proto::limits`); [`Scheduler::new`] starts unlimited.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LeaseLimits {
+    /// Most leases outstanding at once.
+    pub max_outstanding: usize,
+    /// Most leases one worker id holds at once.
+    pub max_per_worker: usize,
+}
+
+impl LeaseLimits {
+    /// No caps.
+    pub const UNLIMITED: Self = Self {
+        max_outstanding: usize::MAX,
+        max_per_worker: usize::MAX,
+    };
+}
+
+/// The leases, indexed three ways: by task id, by (deadline, task id), and counted per owner.
+#[derive(Debug, Default)]
+struct LeaseBook {
+    by_id: BTreeMap<u64, Lease>,
+    by_deadline: BTreeSet<(u64, u64)>,
+    per_worker: HashMap<String, usize>,
+}
+
+impl LeaseBook {
+    fn len(&self) -> usize {
+        self.by_id.len()
+    }
+
+    fn get(&self, id: u64) -> Option<&Lease> {
+        self.by_id.get(&id)
+    }
+
+    fn held_by(&self, worker: &str) -> usize {
+        self.per_worker.get(worker).copied().unwrap_or(0)
+    }
+
+    /// Inserts or replaces the lease of `l.task_id`; returns whether it replaced one.
+    fn insert(&mut self, l: Lease) -> bool {
+        let replaced = self.remove(l.task_id).is_some();
+        self.by_deadline.insert((l.deadline_ms, l.task_id));
+        *self.per_worker.entry(l.worker.clone()).or_insert(0) += 1;
+        self.by_id.insert(l.task_id, l);
+        replaced
+    }
+
+    fn remove(&mut self, id: u64) -> Option<Lease> {
+        let l = self.by_id.remove(&id)?;
+        self.by_deadline.remove(&(l.deadline_ms, id));
+        if let Some(n) = self.per_worker.get_mut(&l.worker) {
+            *n -= 1;
+            if *n == 0 {
+                self.per_worker.remove(&l.worker);
+            }
+        }
+        Some(l)
+    }
+
+    /// The lease with the earliest deadline at or before `now_ms` (ties: lowest task id).
+    fn first_expired(&self, now_ms: u64) -> Option<&Lease> {
+        let &(deadline, id) = self.by_deadline.first()?;
+        (deadline <= now_ms).then(|| &self.by_id[&id])
+    }
 }
 
 /// Serialisable state of the scheduler (the sampler and the leases).
@@ -126,7 +207,8 @@ pub struct Scheduler {
     fixed: Vec<Option<f64>>,
     sampler: TshrSampler,
     seed: u64,
-    leases: BTreeMap<u64, Lease>,
+    leases: LeaseBook,
+    limits: LeaseLimits,
     issued: u64,
     completed: u64,
     expired: u64,
@@ -212,7 +294,8 @@ impl Scheduler {
             fixed,
             sampler,
             seed,
-            leases: BTreeMap::new(),
+            leases: LeaseBook::default(),
+            limits: LeaseLimits::UNLIMITED,
             issued: 0,
             completed: 0,
             expired: 0,
@@ -253,60 +336,102 @@ impl Scheduler {
         })
     }
 
-    /// Draws a new task and leases it until `deadline_ms`.
+    /// Sets the caps on outstanding leases (checked by [`Scheduler::lease_next_for`]).
+    pub fn set_lease_limits(&mut self, limits: LeaseLimits) {
+        self.limits = limits;
+    }
+
+    /// Draws a new task and leases it until `deadline_ms`, to nobody (no caps checked).
     pub fn lease(&mut self, deadline_ms: u64) -> Result<TaskSpec, SchedulerError> {
+        self.draw_for("", deadline_ms)
+    }
+
+    fn draw_for(&mut self, worker: &str, deadline_ms: u64) -> Result<TaskSpec, SchedulerError> {
         let task = self.sampler.draw_task();
         let spec = self.spec(&task)?;
-        self.leases.insert(
-            task.id.0,
-            Lease {
-                task_id: task.id.0,
-                deadline_ms,
-            },
-        );
+        self.leases.insert(Lease {
+            task_id: task.id.0,
+            deadline_ms,
+            worker: worker.to_string(),
+        });
         self.issued += 1;
         Ok(spec)
     }
 
-    /// The next task for a caller at `now_ms`: a lease whose deadline passed (re-issued: same
-    /// task id, scenario and weight; counted as expired) if there is one, else a new draw.
-    /// Either way leased until `deadline_ms`.
+    /// [`Scheduler::lease_next_for`] for nobody.
     pub fn lease_next(
         &mut self,
         now_ms: u64,
         deadline_ms: u64,
     ) -> Result<TaskSpec, SchedulerError> {
+        self.lease_next_for("", now_ms, deadline_ms)
+    }
+
+    /// The next task for `worker` at `now_ms`: a lease whose deadline passed (re-issued: same
+    /// task id, scenario and weight; counted as expired; now `worker`'s) if there is one, else
+    /// a new draw. Either way leased until `deadline_ms`. O(log n).
+    ///
+    /// Refused with [`SchedulerError::LeaseLimit`] (nothing changes) when `worker` already
+    /// holds `max_per_worker` leases (unless the re-issued lease was its own already), or when
+    /// a new draw would make more than `max_outstanding`.
+    pub fn lease_next_for(
+        &mut self,
+        worker: &str,
+        now_ms: u64,
+        deadline_ms: u64,
+    ) -> Result<TaskSpec, SchedulerError> {
         let expired = self
             .leases
-            .values()
-            .filter(|l| l.deadline_ms <= now_ms)
-            .min_by_key(|l| (l.deadline_ms, l.task_id))
-            .map(|l| l.task_id);
-        let Some(id) = expired else {
-            return self.lease(deadline_ms);
+            .first_expired(now_ms)
+            .map(|l| (l.task_id, l.worker == worker));
+        let per_worker_full = self.leases.held_by(worker) >= self.limits.max_per_worker;
+        let Some((id, own)) = expired else {
+            if self.leases.len() >= self.limits.max_outstanding {
+                return Err(SchedulerError::LeaseLimit(format!(
+                    "{} leases are outstanding, the scheduler's limit (--max-leases): report or \
+                     abandon leases, or try again when some expire",
+                    self.leases.len()
+                )));
+            }
+            if per_worker_full {
+                return Err(self.per_worker_error(worker));
+            }
+            return self.draw_for(worker, deadline_ms);
         };
+        if per_worker_full && !own {
+            return Err(self.per_worker_error(worker));
+        }
         let task = self
             .sampler
             .outstanding_task(TaskId(id))
             .ok_or(SchedulerError::NotLeased { task_id: id })?;
         let spec = self.spec(&task)?;
-        self.leases.insert(
-            id,
-            Lease {
-                task_id: id,
-                deadline_ms,
-            },
-        );
+        self.leases.insert(Lease {
+            task_id: id,
+            deadline_ms,
+            worker: worker.to_string(),
+        });
         self.expired += 1;
         Ok(spec)
+    }
+
+    fn per_worker_error(&self, worker: &str) -> SchedulerError {
+        SchedulerError::LeaseLimit(format!(
+            "this worker holds {} leases, the limit per worker (--max-leases-per-worker): \
+             report or abandon some first",
+            self.leases.held_by(worker)
+        ))
     }
 
     /// Gives a lease back before its deadline: the task is re-issued by the next
     /// [`Scheduler::lease_next`]. Returns whether the task was leased.
     pub fn abandon(&mut self, task_id: u64) -> bool {
-        match self.leases.get_mut(&task_id) {
+        match self.leases.get(task_id).cloned() {
             Some(l) => {
-                l.deadline_ms = 0;
+                self.leases.insert(Lease {
+                    deadline_ms: 0,
+                    ..l
+                });
                 self.abandoned += 1;
                 true
             }
@@ -314,18 +439,37 @@ impl Scheduler {
         }
     }
 
+    /// The worker id holding the lease of `task_id` (`Some("")`: nobody's), or `None` when
+    /// it is not leased.
+    pub fn owner(&self, task_id: u64) -> Option<&str> {
+        self.leases.get(task_id).map(|l| l.worker.as_str())
+    }
+
+    /// The full z and the importance weight of a leased task (what a worker's push and report
+    /// must repeat), or `None` when it is not leased.
+    pub fn lease_params(&self, task_id: u64) -> Option<(Vec<f64>, f64)> {
+        self.leases.get(task_id)?;
+        let task = self.sampler.outstanding_task(TaskId(task_id))?;
+        Some((self.full_z(&task.z), task.importance_weight))
+    }
+
+    /// Leases `worker` holds now.
+    pub fn leases_held_by(&self, worker: &str) -> usize {
+        self.leases.held_by(worker)
+    }
+
     /// Whether `task_id` is leased now (issued and not yet reported).
     pub fn is_leased(&self, task_id: u64) -> bool {
-        self.leases.contains_key(&task_id)
+        self.leases.get(task_id).is_some()
     }
 
     /// Takes the outcome (meta-rollout return) of a leased task, once.
     pub fn report(&mut self, task_id: u64, score: f64) -> Result<ReportOutcome, SchedulerError> {
-        if !self.leases.contains_key(&task_id) {
+        if !self.is_leased(task_id) {
             return Err(SchedulerError::NotLeased { task_id });
         }
         let outcome = self.sampler.report(TaskId(task_id), score)?;
-        self.leases.remove(&task_id);
+        self.leases.remove(task_id);
         self.completed += 1;
         Ok(outcome)
     }
@@ -337,26 +481,24 @@ impl Scheduler {
         now_ms: u64,
         new_deadline_ms: u64,
     ) -> Result<Vec<TaskSpec>, SchedulerError> {
-        let expired: Vec<u64> = self
+        let expired: Vec<(u64, String)> = self
             .leases
-            .values()
-            .filter(|l| l.deadline_ms <= now_ms)
-            .map(|l| l.task_id)
+            .by_deadline
+            .range(..=(now_ms, u64::MAX))
+            .map(|&(_, id)| (id, self.leases.by_id[&id].worker.clone()))
             .collect();
         let mut specs = Vec::with_capacity(expired.len());
-        for id in expired {
+        for (id, worker) in expired {
             let task = self
                 .sampler
                 .outstanding_task(TaskId(id))
                 .ok_or(SchedulerError::NotLeased { task_id: id })?;
             specs.push(self.spec(&task)?);
-            self.leases.insert(
-                id,
-                Lease {
-                    task_id: id,
-                    deadline_ms: new_deadline_ms,
-                },
-            );
+            self.leases.insert(Lease {
+                task_id: id,
+                deadline_ms: new_deadline_ms,
+                worker,
+            });
             self.expired += 1;
         }
         Ok(specs)
@@ -384,7 +526,7 @@ impl Scheduler {
     pub fn state(&self) -> SchedulerState {
         SchedulerState {
             sampler: self.sampler.state(),
-            leases: self.leases.values().cloned().collect(),
+            leases: self.leases.by_id.values().cloned().collect(),
             completed: self.completed,
             expired: self.expired,
             issued: self.issued,
@@ -398,7 +540,7 @@ impl Scheduler {
     /// drawn), once.
     pub fn restore(&mut self, state: SchedulerState) -> Result<(), SchedulerError> {
         let sampler = TshrSampler::from_state(state.sampler)?;
-        let mut leases = BTreeMap::new();
+        let mut leases = LeaseBook::default();
         for l in state.leases {
             let id = l.task_id;
             if sampler.outstanding_task(TaskId(id)).is_none() {
@@ -407,7 +549,7 @@ impl Scheduler {
                      (already scored, or never drawn)"
                 )));
             }
-            if leases.insert(id, l).is_some() {
+            if leases.insert(l) {
                 return Err(SchedulerError::InvalidState(format!(
                     "task {id} is leased twice"
                 )));
@@ -556,6 +698,63 @@ mod tests {
             s.report(b.task_id, 1.0).is_err(),
             "a second report is refused"
         );
+    }
+
+    #[test]
+    fn leases_have_owners_and_caps_per_worker_and_in_total() {
+        let mut s = scheduler("uniform", &[]);
+        s.set_lease_limits(LeaseLimits {
+            max_outstanding: 5,
+            max_per_worker: 2,
+        });
+        let a1 = s.lease_next_for("a", 0, 100).unwrap();
+        let _a2 = s.lease_next_for("a", 0, 100).unwrap();
+        assert_eq!(s.owner(a1.task_id), Some("a"));
+        assert_eq!(s.owner(999), None);
+        let err = s.lease_next_for("a", 0, 100).unwrap_err();
+        assert!(matches!(err, SchedulerError::LeaseLimit(_)), "{err}");
+        assert!(err.to_string().contains("per worker"), "{err}");
+        assert_eq!(s.stats().outstanding, 2, "a refused lease changes nothing");
+        s.lease_next_for("b", 0, 100).unwrap();
+        s.lease_next_for("b", 0, 100).unwrap();
+        s.lease_next_for("c", 0, 100).unwrap();
+        let err = s.lease_next_for("d", 0, 100).unwrap_err();
+        assert!(err.to_string().contains("outstanding"), "{err}");
+        assert_eq!(s.stats().issued, 5);
+        // At 200 every lease has expired: re-issue needs no room in the total, and a worker
+        // at its own cap may take back one of its own leases, but not somebody else's.
+        let d = s.lease_next_for("d", 200, 1000).unwrap();
+        assert_eq!(d.task_id, a1.task_id, "the earliest deadline, lowest id first");
+        assert_eq!(s.owner(a1.task_id), Some("d"));
+        assert_eq!((s.leases_held_by("a"), s.leases_held_by("d")), (1, 1));
+        s.report(d.task_id, 1.0).unwrap();
+        assert_eq!(s.leases_held_by("d"), 0);
+        // The state keeps owners.
+        let mut restored = scheduler("uniform", &[]);
+        restored.restore(s.state()).unwrap();
+        assert_eq!(restored.leases_held_by("b"), 2);
+        let (z, w) = s.lease_params(_a2.task_id).unwrap();
+        assert_eq!((z, w), (_a2.z.clone(), _a2.importance_weight));
+    }
+
+    #[test]
+    fn the_next_expired_lease_is_found_without_a_scan() {
+        // Many live leases and one expired: lease_next takes the expired one from the
+        // deadline index (it scanned every lease before).
+        let mut s = scheduler("uniform", &[]);
+        let first = s.lease_next_for("w", 0, 10).unwrap();
+        for _ in 0..5_000 {
+            s.lease_next_for("w", 0, 1_000_000).unwrap();
+        }
+        let again = s.lease_next_for("v", 50, 1_000_000).unwrap();
+        assert_eq!(again.task_id, first.task_id);
+        for _ in 0..1000 {
+            let t = s.lease_next_for("v", 50, 1_000_000).unwrap();
+            s.abandon(t.task_id);
+            s.lease_next_for("v", 50, 1_000_000).unwrap();
+        }
+        assert_eq!(s.stats().outstanding, 5_001 + 1000);
+        assert_eq!(s.leases_held_by("v"), 1000 + 1);
     }
 
     #[test]

@@ -91,6 +91,15 @@ pub struct LearnerCli {
     /// 127.0.0.1:9102, best effort: if that port is busy the learner runs without metrics.
     #[arg(long)]
     pub metrics_listen: Option<String>,
+    /// Most PushTrajectories streams read at once (more: RESOURCE_EXHAUSTED, retried).
+    #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_MAX_PUSH_STREAMS)]
+    pub max_push_streams: usize,
+    /// A push stream with no message for this long is cancelled (DEADLINE_EXCEEDED).
+    #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_PUSH_IDLE_TIMEOUT_MS)]
+    pub push_idle_timeout_ms: u64,
+    /// A push stream not received whole within this long is cancelled (DEADLINE_EXCEEDED).
+    #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_PUSH_STREAM_TIMEOUT_MS)]
+    pub push_stream_timeout_ms: u64,
 }
 
 /// The services the learner's health reports on (besides the whole server, `""`).
@@ -102,6 +111,18 @@ const FAILED_EXIT_GRACE: Duration = Duration::from_secs(10);
 
 /// Largest encoded trajectory message accepted (one chunk).
 pub const MAX_TRAJECTORY_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
+
+/// The largest encoded meta-rollout of a run (one push stream's byte limit): twice the bytes
+/// of the most steps a meta-rollout can have (K × `env.max_steps`) in the run's vessel
+/// slots, observation and hidden sizes, with the chunks' own overhead and 1 MiB for the
+/// header. A stream over it is refused (RESOURCE_EXHAUSTED) as it arrives.
+pub fn max_rollout_bytes(expect: &sacmrl_proto::Expect, max_steps: usize) -> usize {
+    let v = expect.n_vessels;
+    // Per step: obs f32, comm_mask f32, prev_action and action i64, seven f32 per slot.
+    let per_step = v * expect.obs_dim * 4 + v * v * 4 + v * (2 * 8 + 7 * 4);
+    let per_chunk = v * expect.hidden * 4 + 1024;
+    (2 * (max_steps * per_step + expect.max_chunks * per_chunk)).saturating_add(1 << 20)
+}
 
 /// The limits a pushed meta-rollout is held to, from the config.
 pub fn expectations(config: &TrainConfig) -> anyhow::Result<sacmrl_proto::Expect> {
@@ -258,16 +279,23 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     let _enter = rt.enter();
     let scheduler = SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler)?)
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    let rollout_bytes = max_rollout_bytes(
+        &expect,
+        config.task.episodes_per_task as usize * config.env.max_steps as usize,
+    );
     let (shared, rx) = Shared::new(
         SharedSettings {
             run_id: cli.run_id.clone(),
             expect,
             max_policy_lag: config.learner.max_policy_lag,
             max_message_bytes: MAX_TRAJECTORY_MESSAGE_BYTES,
-            max_rollout_bytes: 256 * 1024 * 1024,
+            max_rollout_bytes: rollout_bytes,
             queue_capacity: config.run.queue_capacity,
             worker_timeout: Duration::from_millis(cli.worker_timeout_ms),
             retain_snapshots: 16,
+            max_push_streams: cli.max_push_streams.max(1),
+            push_idle_timeout: Duration::from_millis(cli.push_idle_timeout_ms.max(1)),
+            push_stream_timeout: Duration::from_millis(cli.push_stream_timeout_ms.max(1)),
         },
         Arc::new(first),
         scheduler,

@@ -16,7 +16,8 @@ use sacmrl_proto::v1::trajectory_message::Kind;
 
 use crate::state::{Shared, Transport};
 
-/// Most slots (environments × vessels) one `Act` call may ask for.
+/// Most slots (environments × vessels) one `Act` call may ask for; `n_vessels` is also at
+/// most the run's vessel slots.
 pub const MAX_ACT_SLOTS: usize = 8192;
 
 /// The gRPC service over the shared learner state.
@@ -34,11 +35,39 @@ impl LearnerApi for LearnerService {
         request: Request<Streaming<v1::TrajectoryMessage>>,
     ) -> Result<Response<v1::PushReply>, Status> {
         let shared = &self.shared;
+        // A bounded number of streams is read at once; more are refused at once (workers
+        // retry RESOURCE_EXHAUSTED with backoff) instead of queueing memory.
+        let Ok(_permit) = shared.push_streams.clone().try_acquire_owned() else {
+            shared.count_rejected("busy");
+            return Err(Status::resource_exhausted(format!(
+                "{} PushTrajectories streams are being read, the learner's limit: retry later",
+                shared.settings.max_push_streams
+            )));
+        };
         let mut stream = request.into_inner();
         let mut header: Option<v1::MetaRolloutHeader> = None;
         let mut chunks = Vec::new();
         let mut bytes = 0usize;
-        while let Some(msg) = stream.message().await? {
+        let stream_deadline = tokio::time::Instant::now() + shared.settings.push_stream_timeout;
+        loop {
+            // A stalled stream is cancelled: by the idle limit between messages, and by the
+            // limit on the whole stream.
+            let next = tokio::time::Instant::now() + shared.settings.push_idle_timeout;
+            let msg = match tokio::time::timeout_at(next.min(stream_deadline), stream.message())
+                .await
+            {
+                Ok(m) => m?,
+                Err(_) => {
+                    shared.count_rejected("timeout");
+                    return Err(Status::deadline_exceeded(format!(
+                        "the PushTrajectories stream stalled: no message within {} ms, or the \
+                         whole stream took over {} ms",
+                        shared.settings.push_idle_timeout.as_millis(),
+                        shared.settings.push_stream_timeout.as_millis()
+                    )));
+                }
+            };
+            let Some(msg) = msg else { break };
             let len = msg.encoded_len();
             if len > shared.settings.max_message_bytes {
                 shared.count_rejected("too_large");
@@ -114,7 +143,12 @@ impl LearnerApi for LearnerService {
         &self,
         request: Request<v1::WatchPolicyRequest>,
     ) -> Result<Response<Self::WatchPolicyStream>, Status> {
-        let after = request.into_inner().after_version;
+        let req = request.into_inner();
+        if !req.worker_id.is_empty() {
+            sacmrl_proto::limits::check_worker_id(&req.worker_id)
+                .map_err(|e| Status::invalid_argument(e.to_string()))?;
+        }
+        let after = req.after_version;
         let mut rx = self.shared.policy_tx.subscribe();
         let (tx, out) = tokio::sync::mpsc::channel(2);
         tokio::spawn(async move {
@@ -175,10 +209,16 @@ impl LearnerApi for LearnerService {
         request: Request<v1::WorkerHeartbeat>,
     ) -> Result<Response<v1::HeartbeatReply>, Status> {
         let hb = request.into_inner();
-        if hb.worker_id.is_empty() || hb.worker_id.len() > 128 {
-            return Err(Status::invalid_argument("worker_id must be 1 to 128 bytes"));
+        sacmrl_proto::limits::check_worker_id(&hb.worker_id)
+            .map_err(|e| Status::invalid_argument(e.to_string()))?;
+        if !sacmrl_proto::limits::TRANSPORTS.contains(&hb.transport.as_str()) {
+            return Err(Status::invalid_argument(format!(
+                "transport `{}` is not one of {:?}",
+                sacmrl_proto::limits::for_log(&hb.transport),
+                sacmrl_proto::limits::TRANSPORTS
+            )));
         }
-        self.shared.heartbeat(&hb);
+        self.shared.heartbeat(&hb)?;
         Ok(Response::new(v1::HeartbeatReply {
             policy_version: self.shared.policy_version(),
         }))
@@ -198,7 +238,14 @@ fn act(shared: &Shared, req: v1::ActRequest) -> Result<v1::ActReply, Status> {
     if e == 0 || v == 0 {
         return Err(Status::invalid_argument("n_envs and n_vessels must be ≥ 1"));
     }
-    if e * v > MAX_ACT_SLOTS {
+    let max_vessels = shared.settings.expect.n_vessels;
+    if v > max_vessels {
+        shared.count_rejected("out_of_range");
+        return Err(Status::invalid_argument(format!(
+            "n_vessels {v} is over the run's {max_vessels} vessel slots"
+        )));
+    }
+    if e.saturating_mul(v) > MAX_ACT_SLOTS {
         shared.count_rejected("too_large");
         return Err(Status::resource_exhausted(format!(
             "{} slots is over the limit of {MAX_ACT_SLOTS} per Act call",
@@ -209,7 +256,36 @@ fn act(shared: &Shared, req: v1::ActRequest) -> Result<v1::ActReply, Status> {
         shared.count_rejected(err.reason());
         err.to_status()
     };
+    // The same plausible ranges and exact rules as a pushed chunk's inputs
+    // (`sacmrl_proto::limits`): the network's arithmetic stays finite for every accepted input.
+    use sacmrl_proto::limits::{MAX_ABS_HIDDEN, MAX_ABS_OBS, MAX_ABS_STEP_REWARD};
+    let within = |x: &[f32], field: &str, limit: f32| -> Result<(), Status> {
+        match x.iter().position(|a| a.abs() > limit) {
+            None => Ok(()),
+            Some(i) => {
+                shared.count_rejected("out_of_range");
+                Err(Status::invalid_argument(format!(
+                    "{field}: value {} at flat index {i} is outside the plausible range \
+                     [-{limit}, {limit}]",
+                    x[i]
+                )))
+            }
+        }
+    };
+    let mask = |x: &[f32], field: &str| -> Result<(), Status> {
+        match x.iter().position(|&a| a != 0.0 && a != 1.0) {
+            None => Ok(()),
+            Some(i) => {
+                shared.count_rejected("out_of_range");
+                Err(Status::invalid_argument(format!(
+                    "{field}: value {} at flat index {i} is not 0 or 1",
+                    x[i]
+                )))
+            }
+        }
+    };
     let obs = sacmrl_proto::read_f32(req.obs.as_ref(), "obs", &[e, v, cfg.obs_dim]).map_err(bad)?;
+    within(&obs, "obs", MAX_ABS_OBS)?;
     let prev_action =
         sacmrl_proto::read_i64(req.prev_action.as_ref(), "prev_action", &[e, v]).map_err(bad)?;
     if let Some(a) = prev_action
@@ -224,16 +300,20 @@ fn act(shared: &Shared, req: v1::ActRequest) -> Result<v1::ActReply, Status> {
     }
     let prev_reward =
         sacmrl_proto::read_f32(req.prev_reward.as_ref(), "prev_reward", &[e, v]).map_err(bad)?;
+    within(&prev_reward, "prev_reward", MAX_ABS_STEP_REWARD)?;
     let prev_done =
         sacmrl_proto::read_f32(req.prev_done.as_ref(), "prev_done", &[e, v]).map_err(bad)?;
+    mask(&prev_done, "prev_done")?;
     let comm_mask = match &req.comm_mask {
         None => vec![0.0; e * v * v],
         Some(t) => sacmrl_proto::read_f32(Some(t), "comm_mask", &[e, v, v]).map_err(bad)?,
     };
+    mask(&comm_mask, "comm_mask")?;
     let h = match &req.h {
         None => vec![0.0; e * v * cfg.gru_hidden],
         Some(t) => sacmrl_proto::read_f32(Some(t), "h", &[e, v, cfg.gru_hidden]).map_err(bad)?,
     };
+    within(&h, "h", MAX_ABS_HIDDEN)?;
     let inputs = StepInputs {
         n_envs: e,
         n_vessels: v,

@@ -1,7 +1,7 @@
 //! The learner's shared state: counters, the recent-episode window, connected workers, retained
 //! policy snapshots and the admission gate every pushed meta-rollout passes.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
@@ -11,6 +11,7 @@ use tonic::Status;
 use tonic::transport::Channel;
 
 use sacmrl_infer::{Policy, PolicyWeights};
+use sacmrl_proto::limits::{self, for_log};
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::scheduler_client::SchedulerClient;
 use sacmrl_proto::{Expect, WireError};
@@ -107,6 +108,39 @@ const EPISODE_WINDOW: usize = 256;
 /// Span of the vessel-steps/s estimate.
 const RATE_WINDOW: Duration = Duration::from_secs(10);
 
+/// Task ids whose meta-rollout was admitted, the newest [`limits::MAX_SEEN_TASK_IDS`] of them
+/// (first in, first out): a second push of one is ALREADY_EXISTS.
+#[derive(Debug, Default)]
+struct SeenTasks {
+    order: VecDeque<u64>,
+    set: HashSet<u64>,
+}
+
+impl SeenTasks {
+    /// Records `id`; false when it was already there.
+    fn insert(&mut self, id: u64) -> bool {
+        if !self.set.insert(id) {
+            return false;
+        }
+        self.order.push_back(id);
+        if self.order.len() > limits::MAX_SEEN_TASK_IDS
+            && let Some(old) = self.order.pop_front()
+        {
+            self.set.remove(&old);
+        }
+        true
+    }
+
+    /// Forgets `id` again (its admission did not complete).
+    fn remove(&mut self, id: u64) {
+        if self.set.remove(&id)
+            && let Some(i) = self.order.iter().rposition(|&x| x == id)
+        {
+            self.order.remove(i);
+        }
+    }
+}
+
 /// State shared by the gRPC handlers, the shared-memory ingest thread and the training thread.
 pub struct Shared {
     pub settings: SharedSettings,
@@ -118,6 +152,9 @@ pub struct Shared {
     pub scheduler: SchedulerClient<Channel>,
     counters: Mutex<Counters>,
     workers: Mutex<HashMap<String, WorkerSeen>>,
+    seen: Mutex<SeenTasks>,
+    /// Permits for `PushTrajectories` streams being read (`max_push_streams`).
+    pub push_streams: Arc<tokio::sync::Semaphore>,
     pub progress: Mutex<TrainProgress>,
     /// The Prometheus metrics of this learner.
     pub metrics: sacmrl_metrics::LearnerMetrics,
@@ -145,6 +182,11 @@ pub struct SharedSettings {
     pub worker_timeout: Duration,
     /// Policy versions kept for `GetPolicy` and `Act` (at least 1).
     pub retain_snapshots: usize,
+    /// Most `PushTrajectories` streams read at once.
+    pub max_push_streams: usize,
+    /// Longest wait for the next message of a push stream, and for the whole stream.
+    pub push_idle_timeout: Duration,
+    pub push_stream_timeout: Duration,
 }
 
 impl Shared {
@@ -175,6 +217,10 @@ impl Shared {
             scheduler,
             counters: Mutex::new(Counters::default()),
             workers: Mutex::new(HashMap::new()),
+            seen: Mutex::new(SeenTasks::default()),
+            push_streams: Arc::new(tokio::sync::Semaphore::new(
+                settings.max_push_streams.max(1),
+            )),
             progress: Mutex::new(TrainProgress {
                 updates_total,
                 ..TrainProgress::default()
@@ -259,6 +305,7 @@ impl Shared {
         }
         let received = sacmrl_proto::meta_rollout_from_proto(header, chunks, &self.settings.expect)
             .map_err(|e| self.wire(e))?;
+        let worker_id = received.worker_id;
         let m = received.rollout;
         let current = self.policy_version();
         let oldest = m.chunks.iter().map(|c| c.policy_version).min().unwrap_or(0);
@@ -286,10 +333,25 @@ impl Shared {
                 )),
             ));
         }
+        if self.seen.lock().expect("seen lock").set.contains(&m.task_id) {
+            return Err(self.reject(
+                "duplicate_task",
+                Status::already_exists(format!(
+                    "task {}'s meta-rollout was already admitted: a task is learned from once",
+                    m.task_id
+                )),
+            ));
+        }
         let known = self
             .scheduler
             .clone()
-            .check_task(v1::CheckTaskRequest { task_id: m.task_id })
+            .check_task(v1::CheckTaskRequest {
+                task_id: m.task_id,
+                worker_id: worker_id.clone(),
+                z: m.z.clone(),
+                importance_weight: m.importance_weight,
+                learner_policy_version: current,
+            })
             .await
             .map_err(|e| {
                 self.reject(
@@ -308,6 +370,34 @@ impl Shared {
                 )),
             ));
         }
+        if !known.matches {
+            let (reason, what) = if known.mismatch == "worker_id" {
+                ("not_lease_owner", "is leased to another worker id")
+            } else {
+                (
+                    "lease_mismatch",
+                    "was leased with another z or importance weight than the push states",
+                )
+            };
+            return Err(self.reject(
+                reason,
+                Status::failed_precondition(format!(
+                    "task {} {what} (worker id {})",
+                    m.task_id,
+                    for_log(&worker_id)
+                )),
+            ));
+        }
+        if !self.seen.lock().expect("seen lock").insert(m.task_id) {
+            return Err(self.reject(
+                "duplicate_task",
+                Status::already_exists(format!(
+                    "task {}'s meta-rollout was already admitted: a task is learned from once",
+                    m.task_id
+                )),
+            ));
+        }
+        let task_id = m.task_id;
         let facts: Vec<EpisodeFacts> = m
             .episodes
             .iter()
@@ -330,13 +420,18 @@ impl Shared {
             (m.vessel_steps, m.agent_steps, m.episodes.len() as u64);
         let n_chunks = m.chunks.len() as u64;
         let gate_seconds = gate_started.elapsed().as_secs_f64();
-        self.ingest_tx
+        if self
+            .ingest_tx
             .send(Ingested {
                 rollout: m,
                 transport,
             })
             .await
-            .map_err(|_| Status::unavailable("the learner is shutting down"))?;
+            .is_err()
+        {
+            self.seen.lock().expect("seen lock").remove(task_id);
+            return Err(Status::unavailable("the learner is shutting down"));
+        }
         let mut c = self.counters.lock().expect("counters lock");
         c.vessel_steps += vessel_steps;
         c.agent_steps += agent_steps;
@@ -390,15 +485,34 @@ impl Shared {
         c.episodes = episodes;
     }
 
-    pub fn heartbeat(&self, hb: &v1::WorkerHeartbeat) {
+    /// Records a heartbeat (the caller checked the id and transport). A new id while
+    /// [`limits::MAX_HEARTBEAT_WORKERS`] live workers are registered is refused
+    /// (RESOURCE_EXHAUSTED): entries leave only by their own `leaving` heartbeat or by missing
+    /// the liveness window, so new ids never push registered workers out.
+    pub fn heartbeat(&self, hb: &v1::WorkerHeartbeat) -> Result<(), Status> {
         let mut w = self.workers.lock().expect("workers lock");
         if hb.leaving {
-            w.remove(&hb.worker_id);
-            tracing::info!(worker = %hb.worker_id, "worker left");
-            return;
+            if w.remove(&hb.worker_id).is_some() {
+                tracing::info!(worker = %for_log(&hb.worker_id), "worker left");
+            }
+            return Ok(());
         }
         if !w.contains_key(&hb.worker_id) {
-            tracing::info!(worker = %hb.worker_id, transport = %hb.transport, "worker joined");
+            if w.len() >= limits::MAX_HEARTBEAT_WORKERS {
+                let timeout = self.settings.worker_timeout;
+                w.retain(|_, s| s.last_seen.elapsed() <= timeout);
+            }
+            if w.len() >= limits::MAX_HEARTBEAT_WORKERS {
+                return Err(Status::resource_exhausted(format!(
+                    "{} workers are registered, the learner's limit: try again later",
+                    w.len()
+                )));
+            }
+            tracing::info!(
+                worker = %for_log(&hb.worker_id),
+                transport = %hb.transport,
+                "worker joined"
+            );
         }
         w.insert(
             hb.worker_id.clone(),
@@ -410,6 +524,7 @@ impl Shared {
                 last_seen_unix_ms: sacmrl_proto::net::unix_ms(),
             },
         );
+        Ok(())
     }
 
     /// Workers seen within the liveness window (older entries are forgotten).
@@ -476,7 +591,10 @@ impl Shared {
             agent_steps: c.agent_steps,
             episodes: c.episodes,
             workers: workers.len() as u32,
-            worker_list: workers,
+            worker_list: workers
+                .into_iter()
+                .take(limits::MAX_STATUS_WORKERS)
+                .collect(),
             collision_rate: collisions as f64 / agent_eps.max(1) as f64,
             success_rate: successes as f64 / (c.window.len().max(1)) as f64,
             mean_return: p.mean_return,

@@ -21,7 +21,24 @@
 //!   scheduler's own counters at scrape time: the lease path is not touched.
 //! - A lease carries the scenario as TOML and its z, so remote workers and external simulators
 //!   need nothing but this API.
+//! - Ownership: a lease is the worker id's that took it. Report and Abandon from another id
+//!   are refused (FAILED_PRECONDITION; Abandon releases only the caller's own leases), and
+//!   `CheckTask` tells the learner whether a push's worker id, z and importance weight are
+//!   the lease's (for a task reported recently: a keyed 64-bit fingerprint of them, kept with
+//!   the id). A worker id is what the client says it is: ownership stops one worker from
+//!   taking over another's leases by accident or by guessing task ids, not a client that
+//!   knows another's id.
+//! - Bounds: leases per worker id and in total are capped (`--max-leases-per-worker`,
+//!   `--max-leases`: RESOURCE_EXHAUSTED), lease bookkeeping is O(log n), every string is
+//!   length-checked, Abandon lists are capped, and log lines show at most
+//!   `sacmrl_proto::limits::MAX_LOGGED_BYTES` of what a client chose.
+//! - Policy versions: the learner states its version with every `CheckTask`; a Report whose
+//!   version is more than `MAX_REPORT_VERSION_AHEAD` beyond the newest stated (or saved) one
+//!   is refused, so `Task.policy_version` cannot be set to 2^64 − 1. Versions at or below it
+//!   are the learner's business (it refuses stale and future pushes).
 
+use std::collections::{HashMap, VecDeque};
+use std::hash::{BuildHasher, Hasher};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -32,11 +49,12 @@ use serde::{Deserialize, Serialize};
 use tonic::{Request, Response, Status};
 
 use sacmrl_config::TrainConfig;
+use sacmrl_proto::limits::{self, for_log};
 use sacmrl_proto::net::unix_ms;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::scheduler_server::{Scheduler as SchedulerApi, SchedulerServer};
 use sacmrl_runtime::Shutdown;
-use sacmrl_scheduler::{Scheduler, SchedulerState};
+use sacmrl_scheduler::{LeaseLimits, Scheduler, SchedulerError, SchedulerState};
 
 /// How a scheduler process runs.
 #[derive(Debug, Clone)]
@@ -52,6 +70,8 @@ pub struct SchedulerArgs {
     pub ready_file: Option<PathBuf>,
     /// Prometheus `/metrics` address (`None`: the best-effort default 127.0.0.1:9101; `off`).
     pub metrics_listen: Option<String>,
+    /// Caps on outstanding leases.
+    pub lease_limits: LeaseLimits,
 }
 
 /// What the state file holds.
@@ -74,28 +94,62 @@ impl StateFile {
     }
 }
 
+/// Fingerprints of a lease: its owner, and its z with the importance weight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct LeasePrint {
+    worker: u64,
+    params: u64,
+}
+
 struct Inner {
     scheduler: Scheduler,
+    /// The newest policy version reported (echoed in leases), at most
+    /// `learner_version + MAX_REPORT_VERSION_AHEAD`.
     policy_version: u64,
+    /// The newest policy version the learner stated (`CheckTask`), or the saved one.
+    learner_version: u64,
     dirty: bool,
-    /// The last [`RECENT_REPORTS`] reported task ids, oldest first.
-    recent: std::collections::VecDeque<u64>,
-    recent_set: std::collections::HashSet<u64>,
+    /// The last [`RECENT_REPORTS`] reported task ids, oldest first, with their leases'
+    /// fingerprints.
+    recent: VecDeque<u64>,
+    recent_prints: HashMap<u64, LeasePrint>,
 }
 
 /// How many reported task ids `CheckTask` still knows.
 pub const RECENT_REPORTS: usize = 65_536;
 
 impl Inner {
-    fn remember_report(&mut self, task_id: u64) {
+    fn remember_report(&mut self, task_id: u64, print: LeasePrint) {
         if self.recent.len() == RECENT_REPORTS
             && let Some(old) = self.recent.pop_front()
         {
-            self.recent_set.remove(&old);
+            self.recent_prints.remove(&old);
         }
         self.recent.push_back(task_id);
-        self.recent_set.insert(task_id);
+        self.recent_prints.insert(task_id, print);
     }
+}
+
+/// A keyed fingerprint (the key is drawn per process, so a client cannot aim at a collision).
+fn print_of(keys: &std::collections::hash_map::RandomState, worker: &str, z: &[f64], w: f64) -> LeasePrint {
+    let mut h = keys.build_hasher();
+    h.write(worker.as_bytes());
+    let worker_print = h.finish();
+    let mut h = keys.build_hasher();
+    for x in z {
+        h.write_u64(x.to_bits());
+    }
+    h.write_u64(w.to_bits());
+    LeasePrint {
+        worker: worker_print,
+        params: h.finish(),
+    }
+}
+
+fn bad_worker_id(id: &str) -> Option<Status> {
+    limits::check_worker_id(id)
+        .err()
+        .map(|e| Status::invalid_argument(e.to_string()))
 }
 
 /// The gRPC service.
@@ -109,6 +163,8 @@ pub struct SchedulerService {
     lease_ms: u64,
     state_file: PathBuf,
     z_names: Arc<Vec<String>>,
+    print_keys: Arc<std::collections::hash_map::RandomState>,
+    max_vessels: usize,
 }
 
 impl std::fmt::Debug for SchedulerService {
@@ -128,6 +184,7 @@ impl SchedulerService {
     /// Builds the scheduler of `args.config`, restoring `args.state_file` when it exists.
     pub fn new(args: &SchedulerArgs) -> anyhow::Result<Self> {
         let mut scheduler = args.config.build_scheduler()?;
+        scheduler.set_lease_limits(args.lease_limits);
         let mut policy_version = 0;
         if args.state_file.exists() {
             let saved = StateFile::read(&args.state_file)?;
@@ -157,6 +214,7 @@ impl SchedulerService {
                 args.state_file.display()
             );
         }
+        let max_vessels = scheduler.max_vessels();
         let z_names = scheduler
             .generator()
             .dims()
@@ -167,9 +225,10 @@ impl SchedulerService {
             inner: Arc::new(Mutex::new(Inner {
                 scheduler,
                 policy_version,
+                learner_version: policy_version,
                 dirty: true,
                 recent: Default::default(),
-                recent_set: Default::default(),
+                recent_prints: Default::default(),
             })),
             writer: Arc::new(Mutex::new(())),
             config: Arc::new(args.config.clone()),
@@ -177,7 +236,33 @@ impl SchedulerService {
             lease_ms: args.lease_ms,
             state_file: args.state_file.clone(),
             z_names: Arc::new(z_names),
+            print_keys: Arc::new(Default::default()),
+            max_vessels,
         })
+    }
+
+    /// A report's episodes: at most K of them, each valid (`episode_from_proto`: known
+    /// outcomes, finite values in range, bounded names) with at most the run's vessel slots.
+    fn check_episodes(&self, episodes: &[v1::EpisodeOutcome]) -> Result<(), Status> {
+        let max = self.config.task.episodes_per_task as usize;
+        if episodes.len() > max {
+            return Err(Status::invalid_argument(format!(
+                "{} episodes, a task has {max}",
+                episodes.len()
+            )));
+        }
+        for (i, e) in episodes.iter().enumerate() {
+            if e.vessels.len() > self.max_vessels {
+                return Err(Status::invalid_argument(format!(
+                    "episodes[{i}] has {} vessels, the run has {} vessel slots",
+                    e.vessels.len(),
+                    self.max_vessels
+                )));
+            }
+            sacmrl_proto::episode_from_proto(e)
+                .map_err(|err| Status::invalid_argument(format!("episodes[{i}]: {err}")))?;
+        }
+        Ok(())
     }
 
     /// Writes the state file if anything changed since the last write. One writer at a time,
@@ -261,6 +346,9 @@ impl SchedulerApi for SchedulerService {
         request: Request<v1::LeaseRequest>,
     ) -> Result<Response<v1::LeaseReply>, Status> {
         let req = request.into_inner();
+        if let Some(status) = bad_worker_id(&req.worker_id) {
+            return Err(status);
+        }
         let n = match req.max_tasks {
             0 => 1,
             n if n <= 64 => n as usize,
@@ -276,7 +364,15 @@ impl SchedulerApi for SchedulerService {
         let version = g.policy_version;
         let mut tasks = Vec::with_capacity(n);
         for _ in 0..n {
-            let spec = g.scheduler.lease_next(now, deadline).map_err(internal)?;
+            let spec = match g.scheduler.lease_next_for(&req.worker_id, now, deadline) {
+                Ok(spec) => spec,
+                // A cap reached after some tasks: hand out those.
+                Err(SchedulerError::LeaseLimit(_)) if !tasks.is_empty() => break,
+                Err(SchedulerError::LeaseLimit(message)) => {
+                    return Err(Status::resource_exhausted(message));
+                }
+                Err(e) => return Err(internal(e)),
+            };
             tasks.push(sacmrl_proto::task_to_proto(
                 &spec,
                 &self.config.task.generator,
@@ -294,6 +390,9 @@ impl SchedulerApi for SchedulerService {
         request: Request<v1::ReportRequest>,
     ) -> Result<Response<v1::ReportReply>, Status> {
         let req = request.into_inner();
+        if let Some(status) = bad_worker_id(&req.worker_id) {
+            return Err(status);
+        }
         if !req.meta_return.is_finite() {
             return Err(Status::invalid_argument(format!(
                 "meta_return {} is not finite",
@@ -309,20 +408,52 @@ impl SchedulerApi for SchedulerService {
                 req.meta_return
             )));
         }
+        self.check_episodes(&req.episodes)?;
         let (round_completed, round) = {
             let mut g = self.inner.lock().expect("scheduler lock");
-            if !g.scheduler.is_leased(req.task_id) {
-                return Err(Status::not_found(format!(
-                    "task {} is not leased (unknown, already reported or from before a restart)",
+            let owner = match g.scheduler.owner(req.task_id) {
+                None => {
+                    return Err(Status::not_found(format!(
+                        "task {} is not leased (unknown, already reported or from before a \
+                         restart)",
+                        req.task_id
+                    )));
+                }
+                Some(o) => o,
+            };
+            if !owner.is_empty() && owner != req.worker_id {
+                return Err(Status::failed_precondition(format!(
+                    "task {} is leased to another worker id (an expired lease is re-issued): \
+                     report only your own leases",
                     req.task_id
                 )));
             }
+            let highest = g
+                .learner_version
+                .saturating_add(limits::MAX_REPORT_VERSION_AHEAD);
+            if req.policy_version > highest {
+                return Err(Status::failed_precondition(format!(
+                    "policy_version {} is beyond any the learner published (newest it stated: \
+                     {}; at most {} ahead is accepted)",
+                    req.policy_version,
+                    g.learner_version,
+                    limits::MAX_REPORT_VERSION_AHEAD
+                )));
+            }
+            let print = {
+                let (z, w) = g
+                    .scheduler
+                    .lease_params(req.task_id)
+                    .ok_or_else(|| internal("a leased task without its sampler task"))?;
+                let owner = g.scheduler.owner(req.task_id).unwrap_or_default();
+                print_of(&self.print_keys, owner, &z, w)
+            };
             let before = g.scheduler.stats().round;
             g.scheduler
                 .report(req.task_id, req.meta_return)
                 .map_err(internal)?;
             g.policy_version = g.policy_version.max(req.policy_version);
-            g.remember_report(req.task_id);
+            g.remember_report(req.task_id, print);
             g.dirty = true;
             let after = g.scheduler.stats().round;
             (after > before, after)
@@ -354,14 +485,37 @@ impl SchedulerApi for SchedulerService {
         request: Request<v1::AbandonRequest>,
     ) -> Result<Response<v1::AbandonReply>, Status> {
         let req = request.into_inner();
+        if let Some(status) = bad_worker_id(&req.worker_id) {
+            return Err(status);
+        }
+        if req.task_ids.len() > limits::MAX_ABANDON_TASK_IDS {
+            return Err(Status::invalid_argument(format!(
+                "{} task ids in one Abandon call is over the limit of {}",
+                req.task_ids.len(),
+                limits::MAX_ABANDON_TASK_IDS
+            )));
+        }
         let mut g = self.inner.lock().expect("scheduler lock");
+        // Only the caller's own (or nobody's) leases; others' are left alone and not counted.
         let released = req
             .task_ids
             .iter()
-            .filter(|&&id| g.scheduler.abandon(id))
+            .filter(|&&id| {
+                g.scheduler
+                    .owner(id)
+                    .is_some_and(|o| o.is_empty() || o == req.worker_id)
+                    && g.scheduler.abandon(id)
+            })
             .count() as u32;
-        g.dirty = true;
-        tracing::info!(worker = %req.worker_id, released, "leases abandoned");
+        if released > 0 {
+            g.dirty = true;
+        }
+        tracing::info!(
+            worker = %for_log(&req.worker_id),
+            asked = req.task_ids.len(),
+            released,
+            "leases abandoned"
+        );
         Ok(Response::new(v1::AbandonReply { released }))
     }
 
@@ -376,11 +530,39 @@ impl SchedulerApi for SchedulerService {
         &self,
         request: Request<v1::CheckTaskRequest>,
     ) -> Result<Response<v1::CheckTaskReply>, Status> {
-        let id = request.into_inner().task_id;
-        let g = self.inner.lock().expect("scheduler lock");
+        let req = request.into_inner();
+        let id = req.task_id;
+        let mut g = self.inner.lock().expect("scheduler lock");
+        g.learner_version = g.learner_version.max(req.learner_policy_version);
+        let lease = g.scheduler.owner(id).map(|owner| {
+            let (z, w) = g.scheduler.lease_params(id).unwrap_or_default();
+            print_of(&self.print_keys, owner, &z, w)
+        });
+        let recent = g.recent_prints.get(&id).copied();
+        let (matches, mismatch) = match (lease.or(recent), req.worker_id.is_empty()) {
+            (Some(expected), false) => {
+                let stated = print_of(
+                    &self.print_keys,
+                    &req.worker_id,
+                    &req.z,
+                    req.importance_weight,
+                );
+                let unowned = print_of(&self.print_keys, "", &[], 0.0).worker;
+                if expected.worker != stated.worker && expected.worker != unowned {
+                    (false, "worker_id")
+                } else if expected.params != stated.params {
+                    (false, "z_or_importance_weight")
+                } else {
+                    (true, "")
+                }
+            }
+            _ => (false, ""),
+        };
         Ok(Response::new(v1::CheckTaskReply {
-            leased: g.scheduler.is_leased(id),
-            recently_reported: g.recent_set.contains(&id),
+            leased: lease.is_some(),
+            recently_reported: recent.is_some(),
+            matches,
+            mismatch: mismatch.into(),
         }))
     }
 
@@ -506,6 +688,12 @@ pub struct SchedulerCli {
     /// 127.0.0.1:9101, best effort: if that port is busy the scheduler runs without metrics.
     #[arg(long)]
     pub metrics_listen: Option<String>,
+    /// Most leases outstanding at once (more: RESOURCE_EXHAUSTED).
+    #[arg(long, default_value_t = limits::DEFAULT_MAX_LEASES)]
+    pub max_leases: usize,
+    /// Most leases one worker id holds at once (more: RESOURCE_EXHAUSTED).
+    #[arg(long, default_value_t = limits::DEFAULT_MAX_LEASES_PER_WORKER)]
+    pub max_leases_per_worker: usize,
 }
 
 /// Runs the scheduler process until SIGTERM/SIGINT.
@@ -520,6 +708,10 @@ pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
         persist_every_ms: cli.persist_every_ms,
         ready_file: cli.ready_file,
         metrics_listen: cli.metrics_listen,
+        lease_limits: LeaseLimits {
+            max_outstanding: cli.max_leases.max(1),
+            max_per_worker: cli.max_leases_per_worker.max(1),
+        },
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

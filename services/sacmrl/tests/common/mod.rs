@@ -486,3 +486,146 @@ pub fn terminate_driving(rt: &tokio::runtime::Runtime, proc: &mut Proc, timeout:
             .expect("terminate")
     })
 }
+
+/// [`start_scheduler`] with extra command-line arguments (caps, limits).
+pub fn start_scheduler_with_args(
+    dir: &Path,
+    config: &Path,
+    lease_ms: u64,
+    run_id: &str,
+    extra: &[&str],
+) -> (Proc, String) {
+    let ready = dir.join("scheduler.ready");
+    let _ = std::fs::remove_file(&ready);
+    let mut args = scheduler_args(
+        config,
+        "127.0.0.1:0",
+        &dir.join("scheduler-state.json"),
+        run_id,
+    );
+    args.extend([
+        "--lease-ms".to_string(),
+        lease_ms.to_string(),
+        "--persist-every-ms".into(),
+        "100".into(),
+        "--ready-file".into(),
+        ready.display().to_string(),
+    ]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let mut p = spawn(dir, "scheduler", &args);
+    let addr = wait_ready(dir, &ready, &mut p);
+    (p, addr)
+}
+
+/// [`start_learner`] with extra command-line arguments (caps, limits).
+pub fn start_learner_with_args(
+    dir: &Path,
+    config: &Path,
+    scheduler: &str,
+    run_id: &str,
+    extra: &[&str],
+) -> (Proc, String) {
+    let ready = dir.join("learner.ready");
+    let _ = std::fs::remove_file(&ready);
+    let mut args = learner_args(dir, config, scheduler, run_id, "127.0.0.1:0");
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let mut p = spawn(dir, "learner", &args);
+    let addr = wait_ready(dir, &ready, &mut p);
+    (p, addr)
+}
+
+/// A gRPC method called with raw request bytes (what a client with a broken or hostile
+/// encoder sends): the server's status, or `Ok` with the raw reply bytes.
+pub async fn raw_call(addr: &str, path: &'static str, body: Vec<u8>) -> Result<Vec<u8>, tonic::Status> {
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect_lazy();
+    let mut grpc = tonic::client::Grpc::new(ch);
+    grpc.ready()
+        .await
+        .map_err(|e| tonic::Status::unavailable(e.to_string()))?;
+    let path = tonic::codegen::http::uri::PathAndQuery::from_static(path);
+    grpc.unary(tonic::Request::new(body), path, RawCodec)
+        .await
+        .map(|r| r.into_inner())
+}
+
+/// Bytes in, bytes out: no protobuf on the client side.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RawCodec;
+
+impl tonic::codec::Codec for RawCodec {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = RawCodec;
+    type Decoder = RawCodec;
+    fn encoder(&mut self) -> Self::Encoder {
+        RawCodec
+    }
+    fn decoder(&mut self) -> Self::Decoder {
+        RawCodec
+    }
+}
+
+impl tonic::codec::Encoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn encode(
+        &mut self,
+        item: Vec<u8>,
+        dst: &mut tonic::codec::EncodeBuf<'_>,
+    ) -> Result<(), tonic::Status> {
+        bytes_put(dst, &item);
+        Ok(())
+    }
+}
+
+fn bytes_put(dst: &mut tonic::codec::EncodeBuf<'_>, item: &[u8]) {
+    use prost::bytes::BufMut as _;
+    dst.put_slice(item);
+}
+
+impl tonic::codec::Decoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn decode(
+        &mut self,
+        src: &mut tonic::codec::DecodeBuf<'_>,
+    ) -> Result<Option<Vec<u8>>, tonic::Status> {
+        use prost::bytes::Buf as _;
+        let mut out = vec![0; src.remaining()];
+        src.copy_to_slice(&mut out);
+        Ok(Some(out))
+    }
+}
+
+/// The resident set size of process `pid` in KiB (`VmRSS` of `/proc/<pid>/status`).
+pub fn rss_kib(pid: u32) -> u64 {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
+
+/// Reports a meta-rollout's outcome to the scheduler as `worker`.
+pub fn report(
+    rt: &tokio::runtime::Runtime,
+    saddr: &str,
+    m: &MetaRollout,
+    worker: &str,
+) -> Result<v1::ReportReply, tonic::Status> {
+    let mut c = scheduler_client(saddr);
+    rt.block_on(c.report(v1::ReportRequest {
+        task_id: m.task_id,
+        meta_return: m.meta_return,
+        worker_id: worker.into(),
+        policy_version: m.newest_policy_version,
+        episodes: m
+            .episodes
+            .iter()
+            .map(sacmrl_proto::episode_to_proto)
+            .collect(),
+    }))
+    .map(|r| r.into_inner())
+}
