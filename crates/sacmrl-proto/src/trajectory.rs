@@ -6,9 +6,9 @@ use sacmrl_sim::{Controller, EpisodeSummary, N_ACTIONS, Outcome, VesselOutcome};
 
 use crate::WireError;
 use crate::limits::{
-    MAX_NAME_BYTES, check_name, check_worker_id, MAX_ABS_HIDDEN, MAX_ABS_OBS, MAX_ABS_RETURN, MAX_ABS_STEP_REWARD, MAX_ABS_VALUE,
-    MAX_DURATION_S, MAX_IMPORTANCE_WEIGHT, MAX_PATH_LENGTH_M, META_RETURN_REL_TOLERANCE,
-    MIN_BEHAVIOUR_LOG_PROB,
+    MAX_ABS_HIDDEN, MAX_ABS_OBS, MAX_ABS_RETURN, MAX_ABS_STEP_REWARD, MAX_ABS_VALUE,
+    MAX_DURATION_S, MAX_IMPORTANCE_WEIGHT, MAX_NAME_BYTES, MAX_PATH_LENGTH_M,
+    META_RETURN_REL_TOLERANCE, MIN_BEHAVIOUR_LOG_PROB, check_name, check_worker_id,
 };
 use crate::tensor::{f32_tensor, i64_tensor, read_f32, read_i64};
 use crate::v1;

@@ -724,7 +724,10 @@ mod tests {
         // At 200 every lease has expired: re-issue needs no room in the total, and a worker
         // at its own cap may take back one of its own leases, but not somebody else's.
         let d = s.lease_next_for("d", 200, 1000).unwrap();
-        assert_eq!(d.task_id, a1.task_id, "the earliest deadline, lowest id first");
+        assert_eq!(
+            d.task_id, a1.task_id,
+            "the earliest deadline, lowest id first"
+        );
         assert_eq!(s.owner(a1.task_id), Some("d"));
         assert_eq!((s.leases_held_by("a"), s.leases_held_by("d")), (1, 1));
         s.report(d.task_id, 1.0).unwrap();

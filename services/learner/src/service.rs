@@ -53,20 +53,19 @@ impl LearnerApi for LearnerService {
             // A stalled stream is cancelled: by the idle limit between messages, and by the
             // limit on the whole stream.
             let next = tokio::time::Instant::now() + shared.settings.push_idle_timeout;
-            let msg = match tokio::time::timeout_at(next.min(stream_deadline), stream.message())
-                .await
-            {
-                Ok(m) => m?,
-                Err(_) => {
-                    shared.count_rejected("timeout");
-                    return Err(Status::deadline_exceeded(format!(
-                        "the PushTrajectories stream stalled: no message within {} ms, or the \
+            let msg =
+                match tokio::time::timeout_at(next.min(stream_deadline), stream.message()).await {
+                    Ok(m) => m?,
+                    Err(_) => {
+                        shared.count_rejected("timeout");
+                        return Err(Status::deadline_exceeded(format!(
+                            "the PushTrajectories stream stalled: no message within {} ms, or the \
                          whole stream took over {} ms",
-                        shared.settings.push_idle_timeout.as_millis(),
-                        shared.settings.push_stream_timeout.as_millis()
-                    )));
-                }
-            };
+                            shared.settings.push_idle_timeout.as_millis(),
+                            shared.settings.push_stream_timeout.as_millis()
+                        )));
+                    }
+                };
             let Some(msg) = msg else { break };
             let len = msg.encoded_len();
             if len > shared.settings.max_message_bytes {

@@ -198,6 +198,7 @@ impl Shared {
     ) -> (Arc<Self>, mpsc::Receiver<Ingested>) {
         settings.retain_snapshots = settings.retain_snapshots.max(1);
         let (ingest_tx, ingest_rx) = mpsc::channel(settings.queue_capacity);
+        let push_streams = settings.max_push_streams.max(1);
         let metrics = sacmrl_metrics::LearnerMetrics::new(settings.max_policy_lag)
             .expect("the learner's metric names are valid and distinct");
         metrics
@@ -218,9 +219,7 @@ impl Shared {
             counters: Mutex::new(Counters::default()),
             workers: Mutex::new(HashMap::new()),
             seen: Mutex::new(SeenTasks::default()),
-            push_streams: Arc::new(tokio::sync::Semaphore::new(
-                settings.max_push_streams.max(1),
-            )),
+            push_streams: Arc::new(tokio::sync::Semaphore::new(push_streams)),
             progress: Mutex::new(TrainProgress {
                 updates_total,
                 ..TrainProgress::default()
@@ -333,7 +332,13 @@ impl Shared {
                 )),
             ));
         }
-        if self.seen.lock().expect("seen lock").set.contains(&m.task_id) {
+        if self
+            .seen
+            .lock()
+            .expect("seen lock")
+            .set
+            .contains(&m.task_id)
+        {
             return Err(self.reject(
                 "duplicate_task",
                 Status::already_exists(format!(

@@ -173,12 +173,7 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
         &cfg,
         &saddr,
         &run,
-        &[
-            "--max-push-streams",
-            "4",
-            "--push-idle-timeout-ms",
-            "1500",
-        ],
+        &["--max-push-streams", "4", "--push-idle-timeout-ms", "1500"],
     );
     let (saddr, laddr) = (saddr.as_str(), laddr.as_str());
 
@@ -257,25 +252,35 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
 
     let mut cases: Vec<Case<'_>> = vec![
         // --- Scheduler: identities, strings, lists ---
-        case("Lease with an empty worker id", Code::InvalidArgument, || {
-            lease(String::new(), 1).map(|_| ())
-        }),
-        case("Lease with a 1 MiB worker id", Code::InvalidArgument, || {
-            lease(big.clone(), 1).map(|_| ())
-        }),
-        case("Lease with a control character in the worker id", Code::InvalidArgument, || {
-            lease("a\nb".into(), 1).map(|_| ())
-        }),
+        case(
+            "Lease with an empty worker id",
+            Code::InvalidArgument,
+            || lease(String::new(), 1).map(|_| ()),
+        ),
+        case(
+            "Lease with a 1 MiB worker id",
+            Code::InvalidArgument,
+            || lease(big.clone(), 1).map(|_| ()),
+        ),
+        case(
+            "Lease with a control character in the worker id",
+            Code::InvalidArgument,
+            || lease("a\nb".into(), 1).map(|_| ()),
+        ),
         case("Lease of 65 tasks", Code::InvalidArgument, || {
             lease("greedy".into(), 65).map(|_| ())
         }),
         // --- Scheduler: ownership, versions, outcomes ---
-        case("Report of another worker's lease", Code::FailedPrecondition, || {
-            sched_call(&|c| {
-                rt.block_on(c.report(report_req(victim.task_id, "mallory")))
-                    .map(|_| ())
-            })
-        }),
+        case(
+            "Report of another worker's lease",
+            Code::FailedPrecondition,
+            || {
+                sched_call(&|c| {
+                    rt.block_on(c.report(report_req(victim.task_id, "mallory")))
+                        .map(|_| ())
+                })
+            },
+        ),
         case("Report of a task id never leased", Code::NotFound, || {
             sched_call(&|c| {
                 rt.block_on(c.report(report_req(123_456_789, "test")))
@@ -285,63 +290,87 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
         case("Report of an already reported task", Code::NotFound, || {
             report(&rt, saddr, &admitted, "test").map(|_| ())
         }),
-        case("Report with policy version 2^64-1", Code::FailedPrecondition, || {
-            let mut r = report_req(victim.task_id, "test");
-            r.policy_version = u64::MAX;
-            sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
-        }),
+        case(
+            "Report with policy version 2^64-1",
+            Code::FailedPrecondition,
+            || {
+                let mut r = report_req(victim.task_id, "test");
+                r.policy_version = u64::MAX;
+                sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
+            },
+        ),
         case("Report with meta_return NaN", Code::InvalidArgument, || {
             let mut r = report_req(victim.task_id, "test");
             r.meta_return = f64::NAN;
             sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
         }),
-        case("Report with meta_return 1e300", Code::InvalidArgument, || {
-            let mut r = report_req(victim.task_id, "test");
-            r.meta_return = 1e300;
-            sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
-        }),
+        case(
+            "Report with meta_return 1e300",
+            Code::InvalidArgument,
+            || {
+                let mut r = report_req(victim.task_id, "test");
+                r.meta_return = 1e300;
+                sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
+            },
+        ),
         case("Report with outcome 99", Code::InvalidArgument, || {
             let mut r = report_req(victim.task_id, "test");
             r.episodes[0].vessels[0].outcome = 99;
             sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
         }),
-        case("Report with a 1 MiB vessel name", Code::InvalidArgument, || {
-            let mut r = report_req(victim.task_id, "test");
-            r.episodes[0].vessels[0].name = big.clone();
-            sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
-        }),
+        case(
+            "Report with a 1 MiB vessel name",
+            Code::InvalidArgument,
+            || {
+                let mut r = report_req(victim.task_id, "test");
+                r.episodes[0].vessels[0].name = big.clone();
+                sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
+            },
+        ),
         case("Report with 1,000 episodes", Code::InvalidArgument, || {
             let mut r = report_req(victim.task_id, "test");
             r.episodes = vec![r.episodes[0].clone(); 1000];
             sched_call(&|c| rt.block_on(c.report(r.clone())).map(|_| ()))
         }),
-        case("Report with a 1 MiB worker id", Code::InvalidArgument, || {
-            sched_call(&|c| {
-                rt.block_on(c.report(report_req(victim.task_id, &big)))
-                    .map(|_| ())
-            })
-        }),
-        case("Abandon of another worker's lease releases nothing", Code::Ok, || {
-            sched_call(&|c| {
-                let r = rt
-                    .block_on(c.abandon(v1::AbandonRequest {
+        case(
+            "Report with a 1 MiB worker id",
+            Code::InvalidArgument,
+            || {
+                sched_call(&|c| {
+                    rt.block_on(c.report(report_req(victim.task_id, &big)))
+                        .map(|_| ())
+                })
+            },
+        ),
+        case(
+            "Abandon of another worker's lease releases nothing",
+            Code::Ok,
+            || {
+                sched_call(&|c| {
+                    let r = rt
+                        .block_on(c.abandon(v1::AbandonRequest {
+                            task_ids: vec![victim.task_id],
+                            worker_id: "mallory".into(),
+                        }))?
+                        .into_inner();
+                    assert_eq!(r.released, 0);
+                    Ok(())
+                })
+            },
+        ),
+        case(
+            "Abandon with a 1 MiB worker id",
+            Code::InvalidArgument,
+            || {
+                sched_call(&|c| {
+                    rt.block_on(c.abandon(v1::AbandonRequest {
                         task_ids: vec![victim.task_id],
-                        worker_id: "mallory".into(),
-                    }))?
-                    .into_inner();
-                assert_eq!(r.released, 0);
-                Ok(())
-            })
-        }),
-        case("Abandon with a 1 MiB worker id", Code::InvalidArgument, || {
-            sched_call(&|c| {
-                rt.block_on(c.abandon(v1::AbandonRequest {
-                    task_ids: vec![victim.task_id],
-                    worker_id: big.clone(),
-                }))
-                .map(|_| ())
-            })
-        }),
+                        worker_id: big.clone(),
+                    }))
+                    .map(|_| ())
+                })
+            },
+        ),
         case("Abandon of 100,000 task ids", Code::InvalidArgument, || {
             sched_call(&|c| {
                 rt.block_on(c.abandon(v1::AbandonRequest {
@@ -352,86 +381,128 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
             })
         }),
         // --- Learner: ownership and idempotence of pushes ---
-        case("Push of another worker's lease", Code::FailedPrecondition, || {
-            push_msgs(pushed_as(&victim, "mallory"))
-        }),
-        case("Push whose z is not the lease's", Code::FailedPrecondition, || {
-            let mut m = msgs(&victim);
-            let z = &mut header_mut(&mut m).z;
-            let last = z.len() - 1;
-            z[last] = if z[last] > 0.5 { 0.1 } else { 0.9 };
-            push_msgs(m)
-        }),
-        case("Push whose importance weight is not the lease's", Code::FailedPrecondition, || {
-            let mut m = msgs(&victim);
-            header_mut(&mut m).importance_weight *= 7.0;
-            push_msgs(m)
-        }),
-        case("Second push of an admitted task", Code::AlreadyExists, || {
-            push_msgs(msgs(&admitted))
-        }),
-        case("Push with policy version 2^64-1", Code::FailedPrecondition, || {
-            let mut m = msgs(&victim);
-            header_mut(&mut m).newest_policy_version = u64::MAX;
-            push_msgs(m)
-        }),
-        case("Push whose chunk names another task", Code::InvalidArgument, || {
-            let mut m = msgs(&victim);
-            chunk_mut(&mut m, 0).task_id = admitted.task_id;
-            push_msgs(m)
-        }),
+        case(
+            "Push of another worker's lease",
+            Code::FailedPrecondition,
+            || push_msgs(pushed_as(&victim, "mallory")),
+        ),
+        case(
+            "Push whose z is not the lease's",
+            Code::FailedPrecondition,
+            || {
+                let mut m = msgs(&victim);
+                let z = &mut header_mut(&mut m).z;
+                let last = z.len() - 1;
+                z[last] = if z[last] > 0.5 { 0.1 } else { 0.9 };
+                push_msgs(m)
+            },
+        ),
+        case(
+            "Push whose importance weight is not the lease's",
+            Code::FailedPrecondition,
+            || {
+                let mut m = msgs(&victim);
+                header_mut(&mut m).importance_weight *= 7.0;
+                push_msgs(m)
+            },
+        ),
+        case(
+            "Second push of an admitted task",
+            Code::AlreadyExists,
+            || push_msgs(msgs(&admitted)),
+        ),
+        case(
+            "Push with policy version 2^64-1",
+            Code::FailedPrecondition,
+            || {
+                let mut m = msgs(&victim);
+                header_mut(&mut m).newest_policy_version = u64::MAX;
+                push_msgs(m)
+            },
+        ),
+        case(
+            "Push whose chunk names another task",
+            Code::InvalidArgument,
+            || {
+                let mut m = msgs(&victim);
+                chunk_mut(&mut m, 0).task_id = admitted.task_id;
+                push_msgs(m)
+            },
+        ),
         case("Push with a 1 MiB worker id", Code::InvalidArgument, || {
             push_msgs(pushed_as(&victim, &big))
         }),
-        case("Push with a 300-byte vessel name", Code::InvalidArgument, || {
-            let mut m = msgs(&victim);
-            header_mut(&mut m).episodes[0].vessels[0].name = "v".repeat(300);
-            push_msgs(m)
-        }),
+        case(
+            "Push with a 300-byte vessel name",
+            Code::InvalidArgument,
+            || {
+                let mut m = msgs(&victim);
+                header_mut(&mut m).episodes[0].vessels[0].name = "v".repeat(300);
+                push_msgs(m)
+            },
+        ),
         case("Push with outcome 99", Code::InvalidArgument, || {
             let mut m = msgs(&victim);
             header_mut(&mut m).episodes[0].vessels[0].outcome = 99;
             push_msgs(m)
         }),
-        case("Push stream over the byte limit (1 MiB chunks)", Code::ResourceExhausted, || {
-            let mut m = msgs(&victim);
-            for i in 0..victim.chunks.len() {
-                chunk_mut(&mut m, i).obs.as_mut().unwrap().data = vec![0; 1 << 20];
-            }
-            let extra = m[1].clone();
-            m.extend(std::iter::repeat_n(extra, 4));
-            push_msgs(m)
-        }),
-        case("Push stream that sends a header and stalls", Code::DeadlineExceeded, || {
-            let header = msgs(&victim).remove(0);
-            let (_, codes) = rt.block_on(with_stalled_streams(laddr, header, 1, async {}));
-            match codes[0] {
-                Code::Ok => Ok(()),
-                c => Err(tonic::Status::new(c, "stalled")),
-            }
-        }),
-        case("A fifth concurrent push stream (limit 4)", Code::ResourceExhausted, || {
-            let header = msgs(&victim).remove(0);
-            let (fifth, codes) = rt.block_on(with_stalled_streams(laddr, header, 4, async {
-                let mut c = learner_client(laddr);
-                c.push_trajectories(tokio_stream::iter(msgs(&victim))).await
-            }));
-            assert!(
-                codes.iter().all(|&c| c == Code::DeadlineExceeded),
-                "the stalled streams are cancelled: {codes:?}"
-            );
-            fifth.map(|_| ())
-        }),
+        case(
+            "Push stream over the byte limit (1 MiB chunks)",
+            Code::ResourceExhausted,
+            || {
+                let mut m = msgs(&victim);
+                for i in 0..victim.chunks.len() {
+                    chunk_mut(&mut m, i).obs.as_mut().unwrap().data = vec![0; 1 << 20];
+                }
+                let extra = m[1].clone();
+                m.extend(std::iter::repeat_n(extra, 4));
+                push_msgs(m)
+            },
+        ),
+        case(
+            "Push stream that sends a header and stalls",
+            Code::DeadlineExceeded,
+            || {
+                let header = msgs(&victim).remove(0);
+                let (_, codes) = rt.block_on(with_stalled_streams(laddr, header, 1, async {}));
+                match codes[0] {
+                    Code::Ok => Ok(()),
+                    c => Err(tonic::Status::new(c, "stalled")),
+                }
+            },
+        ),
+        case(
+            "A fifth concurrent push stream (limit 4)",
+            Code::ResourceExhausted,
+            || {
+                let header = msgs(&victim).remove(0);
+                let (fifth, codes) = rt.block_on(with_stalled_streams(laddr, header, 4, async {
+                    let mut c = learner_client(laddr);
+                    c.push_trajectories(tokio_stream::iter(msgs(&victim))).await
+                }));
+                assert!(
+                    codes.iter().all(|&c| c == Code::DeadlineExceeded),
+                    "the stalled streams are cancelled: {codes:?}"
+                );
+                fifth.map(|_| ())
+            },
+        ),
         // --- Learner: heartbeats, status, policy ---
-        case("Heartbeat with a 9 MiB worker id", Code::InvalidArgument, || {
-            heartbeat("h".repeat(9 << 20), "grpc")
-        }),
-        case("Heartbeat with an empty worker id", Code::InvalidArgument, || {
-            heartbeat(String::new(), "grpc")
-        }),
-        case("Heartbeat with an unknown transport", Code::InvalidArgument, || {
-            heartbeat("w1".into(), &"t".repeat(1000))
-        }),
+        case(
+            "Heartbeat with a 9 MiB worker id",
+            Code::InvalidArgument,
+            || heartbeat("h".repeat(9 << 20), "grpc"),
+        ),
+        case(
+            "Heartbeat with an empty worker id",
+            Code::InvalidArgument,
+            || heartbeat(String::new(), "grpc"),
+        ),
+        case(
+            "Heartbeat with an unknown transport",
+            Code::InvalidArgument,
+            || heartbeat("w1".into(), &"t".repeat(1000)),
+        ),
         case("GetPolicy of version 2^64-1", Code::NotFound, || {
             let mut c = learner_client(laddr);
             rt.block_on(c.get_policy(v1::GetPolicyRequest {
@@ -439,14 +510,18 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
             }))
             .map(|_| ())
         }),
-        case("WatchPolicy with a 1 MiB worker id", Code::InvalidArgument, || {
-            let mut c = learner_client(laddr);
-            rt.block_on(c.watch_policy(v1::WatchPolicyRequest {
-                after_version: 0,
-                worker_id: big.clone(),
-            }))
-            .map(|_| ())
-        }),
+        case(
+            "WatchPolicy with a 1 MiB worker id",
+            Code::InvalidArgument,
+            || {
+                let mut c = learner_client(laddr);
+                rt.block_on(c.watch_policy(v1::WatchPolicyRequest {
+                    after_version: 0,
+                    worker_id: big.clone(),
+                }))
+                .map(|_| ())
+            },
+        ),
         // --- Learner: Act ---
         case("Act with h = 3e38", Code::InvalidArgument, || {
             let mut r = act_request(v, o, h);
@@ -478,14 +553,24 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
             r.prev_action = Some(sacmrl_proto::i64_tensor(&[1, v], &vec![7; v]));
             act(r)
         }),
-        case("Act with 8,192 vessels", Code::InvalidArgument, || {
-            act(act_request(8192, o, h))
-        }),
-        case("Act with 2^32-1 environments", Code::ResourceExhausted, || {
-            let mut r = act_request(v, o, h);
-            r.n_envs = u32::MAX;
-            act(r)
-        }),
+        case(
+            "Act with 8,192 vessels (the model has far fewer)",
+            Code::InvalidArgument,
+            || {
+                let mut r = act_request(v, o, h);
+                r.n_vessels = 8192;
+                act(r)
+            },
+        ),
+        case(
+            "Act with 2^32-1 environments",
+            Code::ResourceExhausted,
+            || {
+                let mut r = act_request(v, o, h);
+                r.n_envs = u32::MAX;
+                act(r)
+            },
+        ),
         case("Act with a NaN observation", Code::InvalidArgument, || {
             let mut r = act_request(v, o, h);
             set_all(&mut r.obs, f32::NAN);
@@ -495,7 +580,11 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
     // Random bytes to every RPC.
     let rt_ref = &rt;
     for (i, &path) in RPCS.iter().enumerate() {
-        let target = if path.contains("Scheduler") { saddr } else { laddr };
+        let target = if path.contains("Scheduler") {
+            saddr
+        } else {
+            laddr
+        };
         cases.push(case(
             &format!("random bytes to {path}"),
             Code::InvalidArgument,
@@ -617,13 +706,21 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
         Err(s) => panic!("the honest push of the contested task: {s:?}"),
     }
     report(&rt, saddr, &victim, "test").expect("the honest report of the contested task");
-    let st = wait_for("an update from the honest pushes", Duration::from_secs(120), || {
-        status(&rt, laddr).filter(|s| s.policy_version >= 1)
-    });
+    let st = wait_for(
+        "an update from the honest pushes",
+        Duration::from_secs(120),
+        || status(&rt, laddr).filter(|s| s.policy_version >= 1),
+    );
     assert!(st.meta_rollouts_ingested >= 4, "{st:?}");
     assert_eq!(health(&rt, laddr), Some(1));
     assert_eq!(health(&rt, saddr), Some(1));
-    for r in ["not_lease_owner", "lease_mismatch", "duplicate_task", "busy", "timeout"] {
+    for r in [
+        "not_lease_owner",
+        "lease_mismatch",
+        "duplicate_task",
+        "busy",
+        "timeout",
+    ] {
         assert!(rejected(&st, r) >= 1, "{r}: {:?}", st.rejected);
     }
     // No log line echoed the megabyte strings.
@@ -638,20 +735,8 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
     assert!(counted >= 40, "{counted} cases");
 }
 
-/// What the load test measured.
-#[derive(Debug)]
-struct LoadFigures {
-    seconds: f64,
-    leases_per_s: f64,
-    probe_lease_median_ms: f64,
-    probe_lease_p99_ms: f64,
-    ingested: u64,
-    hostile_calls: u64,
-    learner_rss_kib: (u64, u64),
-    scheduler_rss_kib: (u64, u64),
-}
-
-fn hostile_load(seconds: u64) -> LoadFigures {
+/// Runs the load for `seconds` and prints what it measured.
+fn hostile_load(seconds: u64) {
     let _g = serial();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
@@ -849,19 +934,25 @@ fn hostile_load(seconds: u64) -> LoadFigures {
             "{what} RSS went from {start} KiB to a peak of {top} KiB"
         );
     }
-    let figures = LoadFigures {
-        seconds: seconds_run,
-        leases_per_s: (issued1 - issued0) as f64 / seconds_run,
-        probe_lease_median_ms: latencies[latencies.len() / 2],
-        probe_lease_p99_ms: latencies[(latencies.len() * 99 / 100).min(latencies.len() - 1)],
-        ingested: st.meta_rollouts_ingested - ingested0,
-        hostile_calls: hostile_calls.load(Ordering::Relaxed),
-        learner_rss_kib: (l0, l1),
-        scheduler_rss_kib: (s0, s1),
-    };
-    println!("load figures: {figures:#?}");
+    println!(
+        "load figures ({seconds_run:.1} s, 8 gRPC workers + 4 hostile clients): \
+         leases/s {:.1} (all callers), honest probe Lease latency median {:.2} ms, p99 {:.2} \
+         ms ({} leases), meta-rollouts ingested {}, hostile calls {}, learner RSS {} -> {} KiB \
+         (peak {}), scheduler RSS {} -> {} KiB (peak {})",
+        (issued1 - issued0) as f64 / seconds_run,
+        latencies[latencies.len() / 2],
+        latencies[(latencies.len() * 99 / 100).min(latencies.len() - 1)],
+        latencies.len(),
+        st.meta_rollouts_ingested - ingested0,
+        hostile_calls.load(Ordering::Relaxed),
+        l0,
+        l1,
+        peak.0,
+        s0,
+        s1,
+        peak.1
+    );
     drop(workers);
-    figures
 }
 
 #[test]

@@ -131,7 +131,12 @@ impl Inner {
 }
 
 /// A keyed fingerprint (the key is drawn per process, so a client cannot aim at a collision).
-fn print_of(keys: &std::collections::hash_map::RandomState, worker: &str, z: &[f64], w: f64) -> LeasePrint {
+fn print_of(
+    keys: &std::collections::hash_map::RandomState,
+    worker: &str,
+    z: &[f64],
+    w: f64,
+) -> LeasePrint {
     let mut h = keys.build_hasher();
     h.write(worker.as_bytes());
     let worker_print = h.finish();

@@ -536,7 +536,11 @@ pub fn start_learner_with_args(
 
 /// A gRPC method called with raw request bytes (what a client with a broken or hostile
 /// encoder sends): the server's status, or `Ok` with the raw reply bytes.
-pub async fn raw_call(addr: &str, path: &'static str, body: Vec<u8>) -> Result<Vec<u8>, tonic::Status> {
+pub async fn raw_call(
+    addr: &str,
+    path: &'static str,
+    body: Vec<u8>,
+) -> Result<Vec<u8>, tonic::Status> {
     let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
         .unwrap()
         .connect_lazy();
@@ -616,16 +620,18 @@ pub fn report(
     worker: &str,
 ) -> Result<v1::ReportReply, tonic::Status> {
     let mut c = scheduler_client(saddr);
-    rt.block_on(c.report(v1::ReportRequest {
-        task_id: m.task_id,
-        meta_return: m.meta_return,
-        worker_id: worker.into(),
-        policy_version: m.newest_policy_version,
-        episodes: m
-            .episodes
-            .iter()
-            .map(sacmrl_proto::episode_to_proto)
-            .collect(),
-    }))
+    rt.block_on(
+        c.report(v1::ReportRequest {
+            task_id: m.task_id,
+            meta_return: m.meta_return,
+            worker_id: worker.into(),
+            policy_version: m.newest_policy_version,
+            episodes: m
+                .episodes
+                .iter()
+                .map(sacmrl_proto::episode_to_proto)
+                .collect(),
+        }),
+    )
     .map(|r| r.into_inner())
 }
