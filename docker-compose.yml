@@ -6,12 +6,23 @@
 #   docker compose down        (keeps checkpoints)        docker compose down -v   (removes them too)
 #
 # Where no registry can be reached, create the base images first: scripts/docker-base-images.sh.
+#
+# Security: every gRPC call goes over TLS with a bearer token. Generate the CA, the server
+# certificate and the worker and admin tokens once, before the first `up`:
+#
+#   scripts/cluster-secrets.sh          # = sacmrl secrets generate --out secrets --owner 10001
+#
+# They reach the containers as compose secrets (/run/secrets/sacmrl-*), from files in
+# ${SACMRL_SECRETS_DIR:-./secrets} (never committed, never in an image). The scheduler and the
+# learner get the server certificate, its key and both tokens; workers get only the CA and the
+# worker token. Clients on the host use secrets/ca.pem and secrets/admin.token (README).
 # Settings, from the environment or an .env file beside this file (all optional):
 #   SACMRL_CONFIG            file under ./configs the scheduler and learner train on (cluster.toml)
 #   SACMRL_WORKER_TRANSPORT  shm (iceoryx2 shared memory, same host; default) or grpc
 #   SACMRL_LEARNER_PORT, SACMRL_LEARNER_METRICS_PORT, SACMRL_SCHEDULER_PORT,
 #   SACMRL_PROMETHEUS_PORT, SACMRL_GRAFANA_PORT   host ports, bound to 127.0.0.1
 #   SACMRL_TAG               image tag (latest)
+#   SACMRL_SECRETS_DIR       the directory of `sacmrl secrets generate` (./secrets)
 #
 # Shared memory: the workers join the learner's IPC namespace (one /dev/shm, sized by the
 # learner's shm_size; Docker's default 64 MB is too small) and share /tmp/iceoryx2 with it, which
@@ -29,6 +40,15 @@ services:
       - --listen=0.0.0.0:50051
       - --state-file=/var/lib/sacmrl/run/scheduler-state.json
       - --metrics-listen=0.0.0.0:9101
+      - --tls-cert=/run/secrets/sacmrl-server-cert
+      - --tls-key=/run/secrets/sacmrl-server-key
+      - --worker-token-file=/run/secrets/sacmrl-worker-token
+      - --admin-token-file=/run/secrets/sacmrl-admin-token
+    secrets:
+      - sacmrl-server-cert
+      - sacmrl-server-key
+      - sacmrl-worker-token
+      - sacmrl-admin-token
     volumes:
       - ./configs:/etc/sacmrl:ro
       - scheduler-state:/var/lib/sacmrl/run
@@ -47,8 +67,20 @@ services:
       - --config=/etc/sacmrl/${SACMRL_CONFIG:-cluster.toml}
       - --out=/var/lib/sacmrl/run
       - --listen=0.0.0.0:50052
-      - --scheduler=http://scheduler:50051
+      - --scheduler=https://scheduler:50051
       - --metrics-listen=0.0.0.0:9102
+      - --tls-cert=/run/secrets/sacmrl-server-cert
+      - --tls-key=/run/secrets/sacmrl-server-key
+      - --tls-ca=/run/secrets/sacmrl-ca
+      - --worker-token-file=/run/secrets/sacmrl-worker-token
+      - --admin-token-file=/run/secrets/sacmrl-admin-token
+      - --token-file=/run/secrets/sacmrl-worker-token
+    secrets:
+      - sacmrl-ca
+      - sacmrl-server-cert
+      - sacmrl-server-key
+      - sacmrl-worker-token
+      - sacmrl-admin-token
     volumes:
       - ./configs:/etc/sacmrl:ro
       - checkpoints:/var/lib/sacmrl/run
@@ -70,10 +102,15 @@ services:
       target: rollout-worker
     image: sacmrl-rollout-worker:${SACMRL_TAG:-latest}
     command:
-      - --scheduler=http://scheduler:50051
-      - --learner=http://learner:50052
+      - --scheduler=https://scheduler:50051
+      - --learner=https://learner:50052
       - --transport=${SACMRL_WORKER_TRANSPORT:-shm}
       - --metrics-listen=0.0.0.0:9103
+      - --tls-ca=/run/secrets/sacmrl-ca
+      - --token-file=/run/secrets/sacmrl-worker-token
+    secrets:
+      - sacmrl-ca
+      - sacmrl-worker-token
     volumes:
       - iceoryx2:/tmp/iceoryx2
     ipc: "service:learner"
@@ -112,6 +149,19 @@ services:
     depends_on:
       - prometheus
     restart: unless-stopped
+
+# Files of `sacmrl secrets generate` (scripts/cluster-secrets.sh), owned by the images' user.
+secrets:
+  sacmrl-ca:
+    file: ${SACMRL_SECRETS_DIR:-./secrets}/ca.pem
+  sacmrl-server-cert:
+    file: ${SACMRL_SECRETS_DIR:-./secrets}/server.pem
+  sacmrl-server-key:
+    file: ${SACMRL_SECRETS_DIR:-./secrets}/server.key
+  sacmrl-worker-token:
+    file: ${SACMRL_SECRETS_DIR:-./secrets}/worker.token
+  sacmrl-admin-token:
+    file: ${SACMRL_SECRETS_DIR:-./secrets}/admin.token
 
 volumes:
   checkpoints:

@@ -10,6 +10,25 @@ resources:
   - scheduler.yaml
   - learner.yaml
   - rollout-worker.yaml
+  - networkpolicy.yaml
+# TLS material and tokens as Secrets, from the files of
+#   sacmrl secrets generate --out deploy/k8s/secrets
+# (never committed: deploy/k8s/secrets/ is ignored by git). Servers get the certificate, its
+# key and both tokens; workers only the CA and the worker token.
+secretGenerator:
+  - name: sacmrl-server-tls
+    files:
+      - secrets/ca.pem
+      - secrets/server.pem
+      - secrets/server.key
+  - name: sacmrl-tokens
+    files:
+      - secrets/worker.token
+      - secrets/admin.token
+  - name: sacmrl-worker-credentials
+    files:
+      - secrets/ca.pem
+      - secrets/worker.token
 images:
   - name: sacmrl-scheduler
     newTag: latest

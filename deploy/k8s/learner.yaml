@@ -35,22 +35,29 @@ spec:
             - --config=/etc/sacmrl-k8s/cluster.toml
             - --out=/var/lib/sacmrl/run
             - --listen=0.0.0.0:50052
-            - --scheduler=http://sacmrl-scheduler:50051
+            - --scheduler=https://sacmrl-scheduler:50051
             - --shm=false
             - --max-workers=256
             - --metrics-listen=0.0.0.0:9102
+            - --tls-cert=/etc/sacmrl-tls/server.pem
+            - --tls-key=/etc/sacmrl-tls/server.key
+            - --tls-ca=/etc/sacmrl-tls/ca.pem
+            - --worker-token-file=/etc/sacmrl-tokens/worker.token
+            - --admin-token-file=/etc/sacmrl-tokens/admin.token
+            - --token-file=/etc/sacmrl-tokens/worker.token
           ports:
             - name: grpc
               containerPort: 50052
             - name: metrics
               containerPort: 9102
+          # TCP probes: the kubelet's gRPC probe speaks no TLS (health itself needs no token).
           readinessProbe:
-            grpc:
-              port: 50052
+            tcpSocket:
+              port: grpc
             periodSeconds: 5
           livenessProbe:
-            grpc:
-              port: 50052
+            tcpSocket:
+              port: grpc
             initialDelaySeconds: 30
             periodSeconds: 10
             failureThreshold: 6
@@ -64,7 +71,21 @@ spec:
               readOnly: true
             - name: checkpoints
               mountPath: /var/lib/sacmrl/run
+            - name: tls
+              mountPath: /etc/sacmrl-tls
+              readOnly: true
+            - name: tokens
+              mountPath: /etc/sacmrl-tokens
+              readOnly: true
       volumes:
+        - name: tls
+          secret:
+            secretName: sacmrl-server-tls
+            defaultMode: 0440
+        - name: tokens
+          secret:
+            secretName: sacmrl-tokens
+            defaultMode: 0440
         - name: config
           configMap:
             name: sacmrl-config

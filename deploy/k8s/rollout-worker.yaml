@@ -26,16 +26,19 @@ spec:
       securityContext:
         runAsUser: 10001
         runAsGroup: 10001
+        fsGroup: 10001
       terminationGracePeriodSeconds: 30
       containers:
         - name: rollout-worker
           image: sacmrl-rollout-worker
           args:
-            - --scheduler=http://sacmrl-scheduler:50051
-            - --learner=http://sacmrl-learner:50052
+            - --scheduler=https://sacmrl-scheduler:50051
+            - --learner=https://sacmrl-learner:50052
             - --transport=grpc
             - --grace-s=20
             - --metrics-listen=0.0.0.0:9103
+            - --tls-ca=/etc/sacmrl-worker/ca.pem
+            - --token-file=/etc/sacmrl-worker/worker.token
           ports:
             - name: metrics
               containerPort: 9103
@@ -45,3 +48,13 @@ spec:
               memory: 256Mi
             limits:
               memory: 1Gi
+          # Only the CA and the worker token: no server key, no admin token.
+          volumeMounts:
+            - name: credentials
+              mountPath: /etc/sacmrl-worker
+              readOnly: true
+      volumes:
+        - name: credentials
+          secret:
+            secretName: sacmrl-worker-credentials
+            defaultMode: 0440

@@ -47,18 +47,23 @@ spec:
             - --listen=0.0.0.0:50051
             - --state-file=/var/lib/sacmrl/run/scheduler-state.json
             - --metrics-listen=0.0.0.0:9101
+            - --tls-cert=/etc/sacmrl-tls/server.pem
+            - --tls-key=/etc/sacmrl-tls/server.key
+            - --worker-token-file=/etc/sacmrl-tokens/worker.token
+            - --admin-token-file=/etc/sacmrl-tokens/admin.token
           ports:
             - name: grpc
               containerPort: 50051
             - name: metrics
               containerPort: 9101
+          # TCP probes: the kubelet's gRPC probe speaks no TLS (health itself needs no token).
           readinessProbe:
-            grpc:
-              port: 50051
+            tcpSocket:
+              port: grpc
             periodSeconds: 5
           livenessProbe:
-            grpc:
-              port: 50051
+            tcpSocket:
+              port: grpc
             periodSeconds: 10
             failureThreshold: 6
           resources:
@@ -71,7 +76,21 @@ spec:
               readOnly: true
             - name: state
               mountPath: /var/lib/sacmrl/run
+            - name: tls
+              mountPath: /etc/sacmrl-tls
+              readOnly: true
+            - name: tokens
+              mountPath: /etc/sacmrl-tokens
+              readOnly: true
       volumes:
+        - name: tls
+          secret:
+            secretName: sacmrl-server-tls
+            defaultMode: 0440
+        - name: tokens
+          secret:
+            secretName: sacmrl-tokens
+            defaultMode: 0440
         - name: config
           configMap:
             name: sacmrl-config

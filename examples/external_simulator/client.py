@@ -19,6 +19,12 @@ task's scenario TOML when it has them, and otherwise draws a crossing encounter 
 task id. Its observation (``OBS_FEATURES``) is computed here, in the layout of sacmrl's feature
 table (so the network sees the same meaning at each index), zero padded to the learner's obs_dim.
 
+Security: the calls go over TLS (``grpc.ssl_channel_credentials`` with the cluster's CA,
+``--tls-ca`` or ``SACMRL_TLS_CA``) and carry the worker token as ``authorization: Bearer``
+metadata (``--token-file`` or ``SACMRL_TOKEN_FILE``, or the token itself in ``SACMRL_TOKEN``;
+never on the command line). ``--insecure`` (plaintext, no token) works only against loopback
+servers started with ``--insecure``.
+
 Requires grpcio, grpcio-tools and numpy (``scripts/setup.sh`` installs them into ``.venv``).
 Generated stubs go to ``_gen/<digest>/`` next to this file (see gen_stubs.sh); never committed.
 """
@@ -28,6 +34,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import ipaddress
 import json
 import math
 import os
@@ -687,6 +694,48 @@ class Fatal(Exception):
     """A gRPC error the client does not go on after."""
 
 
+def is_loopback(addr: str) -> bool:
+    """Whether ``addr`` ("host:port", "[::1]:port") names a loopback host."""
+    host = addr.rsplit(":", 1)[0].strip("[]") if ":" in addr else addr
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def open_channels(grpc, args, opts):
+    """The scheduler's and the learner's channels: TLS with the CA and the bearer token, or
+    plaintext with ``--insecure`` (loopback only)."""
+    if args.insecure:
+        for addr in (args.scheduler, args.learner):
+            if not is_loopback(addr):
+                raise Fatal(f"--insecure is only allowed against loopback servers, not {addr}")
+        return (grpc.insecure_channel(args.scheduler, options=opts),
+                grpc.insecure_channel(args.learner, options=opts))
+    if not args.tls_ca:
+        raise Fatal("the servers speak TLS: give --tls-ca FILE (or SACMRL_TLS_CA), the "
+                    "cluster's CA certificate; plaintext only with --insecure on loopback")
+    with open(args.tls_ca, "rb") as f:
+        ca = f.read()
+    if args.token_file:
+        with open(args.token_file, encoding="ascii") as f:
+            token = f.read().strip()
+    else:
+        token = os.environ.get("SACMRL_TOKEN", "").strip()
+    if not token:
+        raise Fatal("the calls carry a bearer token: give --token-file FILE (or "
+                    "SACMRL_TOKEN_FILE, or the token itself in SACMRL_TOKEN)")
+    creds = grpc.composite_channel_credentials(
+        grpc.ssl_channel_credentials(root_certificates=ca),
+        grpc.access_token_call_credentials(token))
+    if args.tls_domain:
+        opts = opts + [("grpc.ssl_target_name_override", args.tls_domain)]
+    return (grpc.secure_channel(args.scheduler, creds, options=opts),
+            grpc.secure_channel(args.learner, creds, options=opts))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -699,6 +748,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1, help="seed of the draws (%(default)s)")
     p.add_argument("--connect-timeout-s", type=float, default=30.0,
                    help="how long to wait for both servers at start (%(default)s)")
+    p.add_argument("--tls-ca", default=os.environ.get("SACMRL_TLS_CA") or None,
+                   help="PEM CA certificate of the cluster (SACMRL_TLS_CA)")
+    p.add_argument("--tls-domain", default=os.environ.get("SACMRL_TLS_DOMAIN") or None,
+                   help="server name to check in the certificates (default: the host; "
+                        "SACMRL_TLS_DOMAIN)")
+    p.add_argument("--token-file", default=os.environ.get("SACMRL_TOKEN_FILE") or None,
+                   help="file with the worker token (SACMRL_TOKEN_FILE; or SACMRL_TOKEN)")
+    p.add_argument("--insecure", action="store_true",
+                   default=os.environ.get("SACMRL_INSECURE", "").lower() in ("1", "true", "yes"),
+                   help="plaintext without a token, loopback servers only (SACMRL_INSECURE)")
     args = p.parse_args(argv)
     if args.meta_rollouts < 1:
         p.error("--meta-rollouts must be at least 1")
@@ -708,8 +767,11 @@ def main(argv: list[str] | None = None) -> int:
     pb, pbg = load_stubs()
     opts = [("grpc.max_send_message_length", 16 << 20),
             ("grpc.max_receive_message_length", 16 << 20)]
-    sch_ch = grpc.insecure_channel(args.scheduler, options=opts)
-    lrn_ch = grpc.insecure_channel(args.learner, options=opts)
+    try:
+        sch_ch, lrn_ch = open_channels(grpc, args, opts)
+    except Fatal as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     for name, ch, addr in (("scheduler", sch_ch, args.scheduler),
                            ("learner", lrn_ch, args.learner)):
         try:

@@ -11,6 +11,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import struct
 import sys
 import threading
@@ -516,7 +517,8 @@ def run_main(addr, n):
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         rc = client.main(["--scheduler", addr, "--learner", addr, "--meta-rollouts", str(n),
-                          "--worker-id", "py-test", "--seed", "4", "--connect-timeout-s", "10"])
+                          "--worker-id", "py-test", "--seed", "4", "--connect-timeout-s", "10",
+                          "--insecure"])
     lines = out.getvalue().strip().splitlines()
     return rc, lines, json.loads(lines[-1]), err.getvalue()
 
@@ -566,9 +568,29 @@ class LoopTest(unittest.TestCase):
         out, err = io.StringIO(), io.StringIO()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             rc = client.main(["--scheduler", "127.0.0.1:1", "--learner", "127.0.0.1:1",
-                              "--connect-timeout-s", "0.5"])
+                              "--connect-timeout-s", "0.5", "--insecure"])
         self.assertEqual(rc, 1)
         self.assertIn("did not answer", err.getvalue())
+
+    def test_tls_and_a_token_are_required_and_insecure_only_on_loopback(self):
+        def run(args):
+            out, err = io.StringIO(), io.StringIO()
+            env = {k: os.environ.pop(k) for k in list(os.environ) if k.startswith("SACMRL_")}
+            try:
+                with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                    rc = client.main(args + ["--connect-timeout-s", "0.5"])
+            finally:
+                os.environ.update(env)
+            return rc, err.getvalue()
+
+        rc, err = run(["--scheduler", "127.0.0.1:1", "--learner", "127.0.0.1:1"])
+        self.assertEqual(rc, 1)
+        self.assertIn("--tls-ca", err)
+        rc, err = run(["--scheduler", "10.0.0.1:1", "--learner", "127.0.0.1:1", "--insecure"])
+        self.assertEqual(rc, 1)
+        self.assertIn("loopback", err)
+        self.assertTrue(client.is_loopback("[::1]:5") and client.is_loopback("localhost:1"))
+        self.assertFalse(client.is_loopback("scheduler:50051"))
 
 
 class StubTest(unittest.TestCase):

@@ -3,11 +3,15 @@
 #   1. create the base images if absent (scripts/docker-base-images.sh: offline where need be);
 #   2. build every image of docker-compose.yml from deploy/ (the compose file, unchanged);
 #   3. check that the rollout-worker image carries no libtorch;
-#   4. `up -d` with configs/smoke.toml and see the policy version advance in the learner's
+#   4. generate the cluster's TLS material and tokens (`sacmrl secrets generate` in the learner
+#      image, as scripts/cluster-secrets.sh does) into a temporary directory;
+#   5. `up -d` with configs/smoke.toml and see the policy version advance in the learner's
 #      /metrics, trajectories arriving over shared memory;
-#   5. `--scale rollout-worker=3` and see three workers in the learner's metrics and three
+#      check that the learner's gRPC port speaks only TLS and refuses a call without a token
+#      (UNAUTHENTICATED);
+#   6. `--scale rollout-worker=3` and see three workers in the learner's metrics and three
 #      worker targets up in Prometheus, which also answers the collision rate;
-#   6. `down -v` and check that no container, volume or network of the project is left.
+#   7. `down -v` and check that no container, volume or network of the project is left.
 # Prints image sizes and the time from `up` to the first policy update. Uses its own compose
 # project name and free loopback ports, so it does not touch another cluster on this host.
 set -euo pipefail
@@ -22,6 +26,8 @@ free_port() { python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1
 export SACMRL_CONFIG=smoke.toml
 export SACMRL_SCHEDULER_PORT=$(free_port) SACMRL_LEARNER_PORT=$(free_port)
 export SACMRL_LEARNER_METRICS_PORT=$(free_port) SACMRL_PROMETHEUS_PORT=$(free_port)
+SACMRL_SECRETS_DIR=$(mktemp -d)
+export SACMRL_SECRETS_DIR
 dc() { "${COMPOSE[@]}" -p "$PROJECT" -f docker-compose.yml "$@"; }
 
 cleanup() {
@@ -31,6 +37,7 @@ cleanup() {
     dc logs --no-color --tail 40 >&2 || true
   fi
   dc down -v --remove-orphans >/dev/null 2>&1 || true
+  rm -rf "$SACMRL_SECRETS_DIR"
   exit "$rc"
 }
 trap cleanup EXIT
@@ -71,6 +78,10 @@ torch=$(docker run --rm --entrypoint /bin/sh sacmrl-rollout-worker:latest -c \
   'ldd /usr/local/bin/sacmrl-rollout-worker; find / -xdev -name "libtorch*" -o -xdev -name "libc10*"' 2>&1 | grep -c torch || true)
 [ "$torch" = 0 ] || fail "the rollout-worker image links or carries libtorch"
 
+log "cluster secrets (sacmrl secrets generate in the learner image)"
+docker run --rm --user 0 --network none -v "$SACMRL_SECRETS_DIR:/out" --entrypoint sacmrl \
+  sacmrl-learner:latest secrets generate --out /out --owner 10001 >/dev/null || fail "secrets generate"
+
 log "docker compose up -d (config smoke.toml, 1 worker)"
 t0=$SECONDS
 dc up -d >/dev/null 2>&1 || fail "compose up"
@@ -81,6 +92,22 @@ wait_for "policy version 3" 300 version_at_least 3
 shm=$(metric sacmrl_meta_rollouts_total 'transport="shm"')
 [ -n "$shm" ] && [ "${shm%.*}" -gt 0 ] || fail "no meta-rollout arrived over shared memory (got '$shm')"
 log "policy version $(metric sacmrl_policy_version), $shm meta-rollouts over shared memory"
+
+log "the learner's gRPC port: TLS only, and a call without a token is UNAUTHENTICATED"
+grpc_call() { # extra curl args...: the response headers of an empty GetStatus call
+  curl -sS -o /dev/null -D - --http2 -X POST -H 'content-type: application/grpc' -H 'te: trailers' \
+    --data-binary @<(printf '\0\0\0\0\0') "$@" 2>&1 || true
+}
+if curl -sS -o /dev/null --http2-prior-knowledge "http://127.0.0.1:$SACMRL_LEARNER_PORT/" 2>/dev/null; then
+  fail "the learner answered plaintext HTTP/2"
+fi
+grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" \
+  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus" | grep -qi 'grpc-status: *16' ||
+  fail "GetStatus without a token was not UNAUTHENTICATED"
+grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" -H "authorization: Bearer $(cat "$SACMRL_SECRETS_DIR/worker.token")" \
+  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus" | grep -qi 'grpc-status: *16' &&
+  fail "GetStatus with the worker token was refused"
+log "TLS on, no token: UNAUTHENTICATED; worker token: accepted"
 
 log "scaling rollout-worker 1 -> 3"
 dc up -d --no-recreate --scale rollout-worker=3 >/dev/null 2>&1 || fail "compose up --scale"

@@ -9,7 +9,8 @@
 //!   the old file or the new one, never a mix; after the directory fsync the new one survives
 //!   a power loss too. A failed write (a full disk) leaves the old file and no temporary.
 //! - Files get mode 0644 (what `std::fs::write` gives under the usual umask), so readers in
-//!   other processes and containers of the same user keep working.
+//!   other processes and containers of the same user keep working; secrets get 0600 from the
+//!   start ([`write_atomic_private`]).
 //! - Checksums are SHA-256 in lowercase hex ([`sha256_hex`], [`sha256_file`]): what checkpoint
 //!   manifests record per file.
 //! - Tests inject a failing disk with [`inject_write_failure`]: every write under a directory
@@ -67,9 +68,26 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     write_atomic_with(path, |f| f.write_all(bytes))
 }
 
+/// [`write_atomic`] for a file only its owner may read (mode 0600 from creation on: tokens,
+/// keys, the discovery file that names them).
+pub fn write_atomic_private(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    use std::os::unix::fs::PermissionsExt as _;
+    write_atomic_mode(path, std::fs::Permissions::from_mode(0o600), |f| {
+        f.write_all(bytes)
+    })
+}
+
 /// [`write_atomic`] with the contents written by `write` into the temporary file.
 pub fn write_atomic_with(
     path: &Path,
+    write: impl FnOnce(&mut File) -> io::Result<()>,
+) -> io::Result<()> {
+    write_atomic_mode(path, permissions(), write)
+}
+
+fn write_atomic_mode(
+    path: &Path,
+    mode: std::fs::Permissions,
     write: impl FnOnce(&mut File) -> io::Result<()>,
 ) -> io::Result<()> {
     injected_failure(path)?;
@@ -83,7 +101,7 @@ pub fn write_atomic_with(
     let mut tmp = tempfile::Builder::new()
         .prefix(&format!(".{name}."))
         .suffix(".tmp")
-        .permissions(permissions())
+        .permissions(mode)
         .tempfile_in(&dir)?;
     write(tmp.as_file_mut())?;
     tmp.as_file_mut().flush()?;

@@ -9,6 +9,10 @@
 //! - Shutdown is one `watch` channel: every task of a process sees the same signal.
 //! - The ready file also carries the bound Prometheus `/metrics` address (`metrics_addr`,
 //!   absent when the endpoint is off), so supervisors and tests find it with port 0 too.
+//! - TLS and bearer tokens of every server and client live in [`security`]: one table of roles
+//!   per RPC, one tower layer in front of every server, one client channel type ([`Channel`]).
+
+pub mod security;
 
 use std::net::SocketAddr;
 use std::path::Path;
@@ -50,6 +54,12 @@ pub struct ReadyFile {
 /// a temporary and a crash leaves the old file or the new one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     sacmrl_fs::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// [`write_atomic`] with mode 0600 from creation on (tokens, keys, the discovery file).
+pub fn write_atomic_private(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    sacmrl_fs::write_atomic_private(path, bytes)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// Writes the ready file of `role` listening on `addr`.
@@ -156,17 +166,27 @@ impl Shutdown {
     }
 }
 
+/// Every sacmrl client's channel: a tonic channel (TLS when on) whose requests carry the
+/// bearer token ([`security::BearerToken`]).
+pub type Channel = tonic::service::interceptor::InterceptedService<
+    tonic::transport::Channel,
+    security::BearerToken,
+>;
+
 /// A lazily connecting channel to `addr` ("host:port" or a URI) with connect and request
-/// timeouts; it reconnects by itself after the server comes back.
-pub fn channel(addr: &str) -> anyhow::Result<tonic::transport::Channel> {
-    let uri = sacmrl_proto::net::endpoint_uri(addr);
-    let endpoint = tonic::transport::Endpoint::from_shared(uri.clone())
-        .with_context(|| format!("bad address `{addr}`"))?
+/// timeouts, TLS and the bearer token of `security`; it reconnects by itself after the server
+/// comes back.
+pub fn channel(addr: &str, security: &security::ClientSecurity) -> anyhow::Result<Channel> {
+    let endpoint = security
+        .endpoint(addr)?
         .connect_timeout(Duration::from_secs(2))
         .tcp_nodelay(true)
         .http2_keep_alive_interval(Duration::from_secs(10))
         .keep_alive_while_idle(true);
-    Ok(endpoint.connect_lazy())
+    Ok(tonic::service::interceptor::InterceptedService::new(
+        endpoint.connect_lazy(),
+        security.interceptor(),
+    ))
 }
 
 /// Binds a TCP listener (port 0 picks a free port) and returns it with its address.

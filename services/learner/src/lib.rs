@@ -91,6 +91,9 @@ pub struct LearnerCli {
     /// 127.0.0.1:9102, best effort: if that port is busy the learner runs without metrics.
     #[arg(long)]
     pub metrics_listen: Option<String>,
+    /// TLS and tokens: what the server accepts and what its scheduler client presents.
+    #[command(flatten)]
+    pub security: sacmrl_runtime::security::SecurityArgs,
 }
 
 /// The services the learner's health reports on (besides the whole server, `""`).
@@ -121,6 +124,8 @@ pub fn expectations(config: &TrainConfig) -> anyhow::Result<sacmrl_proto::Expect
 
 /// Runs the learner until training finished and `shutdown` fired.
 pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
+    let server_security = cli.security.server("learner", &cli.listen)?;
+    let client_security = cli.security.client(&[&cli.scheduler])?;
     let mut config = TrainConfig::load(&cli.config)
         .with_context(|| format!("loading {}", cli.config.display()))?;
     if let Some(u) = cli.updates {
@@ -256,8 +261,9 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     let (first, updates, [vessel_steps, agent_steps, episodes]) =
         first_rx.recv().context("learner start-up")??;
     let _enter = rt.enter();
-    let scheduler = SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler)?)
-        .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    let scheduler =
+        SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler, &client_security)?)
+            .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
     let (shared, rx) = Shared::new(
         SharedSettings {
             run_id: cli.run_id.clone(),
@@ -293,7 +299,13 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         None => None,
     };
 
-    let served = rt.block_on(serve(&cli, shared.clone(), shutdown.clone(), health_server));
+    let served = rt.block_on(serve(
+        &cli,
+        &server_security,
+        shared.clone(),
+        shutdown.clone(),
+        health_server,
+    ));
     shared.stopping.store(true, Ordering::Relaxed);
     if let Some(t) = shm_thread {
         let _ = t.join();
@@ -307,6 +319,7 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
 
 async fn serve(
     cli: &LearnerCli,
+    security: &sacmrl_runtime::security::ServerSecurity,
     shared: Arc<Shared>,
     shutdown: Shutdown,
     health: tonic_health::pb::health_server::HealthServer<
@@ -336,7 +349,8 @@ async fn serve(
     let api = LearnerServer::new(service::LearnerService { shared })
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
-    tonic::transport::Server::builder()
+    security
+        .server()?
         .add_service(health)
         .add_service(sacmrl_proto::net::reflection_service())
         .add_service(api)

@@ -6,9 +6,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
+use sacmrl_runtime::Channel;
 use tokio::sync::{mpsc, watch};
 use tonic::Status;
-use tonic::transport::Channel;
 
 use sacmrl_infer::{Policy, PolicyWeights};
 use sacmrl_proto::v1;

@@ -26,9 +26,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use prost::Message as _;
+use sacmrl_runtime::Channel;
 use tokio::sync::mpsc;
 use tonic::Code;
-use tonic::transport::Channel;
 
 use sacmrl_infer::PolicyWeights;
 use sacmrl_proto::net::Backoff;
@@ -90,6 +90,9 @@ pub struct WorkerCli {
     /// 0.0.0.0:9103. The bound address is logged.
     #[arg(long)]
     pub metrics_listen: Option<String>,
+    /// TLS (the CA that signed the servers' certificates) and the worker token it presents.
+    #[command(flatten)]
+    pub security: sacmrl_runtime::security::SecurityArgs,
 }
 
 /// Leases the worker holds and has not reported (abandoned at shutdown).
@@ -235,10 +238,11 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
             .unwrap_or_else(|_| "host".into());
         format!("{host}-{}", std::process::id())
     });
+    let security = cli.security.client(&[&cli.scheduler, &cli.learner])?;
     let _enter = rt.enter();
-    let scheduler = SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler)?)
+    let scheduler = SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler, &security)?)
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
-    let learner = LearnerClient::new(sacmrl_runtime::channel(&cli.learner)?)
+    let learner = LearnerClient::new(sacmrl_runtime::channel(&cli.learner, &security)?)
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
     let metrics = sacmrl_metrics::WorkerMetrics::new()?;

@@ -253,9 +253,12 @@ fn bench_grpc(
     );
     let total = stream.len() * repeats;
     let (bytes, secs) = rt.block_on(async {
-        let mut client =
-            v1::learner_client::LearnerClient::new(sacmrl_runtime::channel(&addr.to_string())?)
-                .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+        let mut client = v1::learner_client::LearnerClient::new(sacmrl_runtime::channel(
+            &addr.to_string(),
+            // The in-process bench server on loopback measures the transport itself.
+            &sacmrl_runtime::security::ClientSecurity::insecure(),
+        )?)
+        .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
         let mut bytes = 0;
         let started = Instant::now();
         for _ in 0..repeats {
@@ -373,8 +376,10 @@ pub fn cluster(
             .enable_all()
             .build()?;
         let _enter = rt.enter();
-        let mut c =
-            v1::learner_client::LearnerClient::new(sacmrl_runtime::channel(&info.learner_addr)?);
+        let mut c = v1::learner_client::LearnerClient::new(sacmrl_runtime::channel(
+            &info.learner_addr,
+            &info.client_security()?,
+        )?);
         let mut status = || -> Result<v1::TrainingStatus> {
             Ok(rt
                 .block_on(c.get_status(v1::GetStatusRequest {}))?

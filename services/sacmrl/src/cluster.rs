@@ -12,6 +12,16 @@
 //! `sacmrl status` and `sacmrl scale` find a local training without addresses. `cluster.json`
 //! also records the scheduler's and the learner's bound Prometheus `/metrics` addresses (from
 //! their ready files), which is how a scrape config finds them with port 0.
+//!
+//! Security: per run, the supervisor generates TLS material (a self-signed CA and a server
+//! certificate for 127.0.0.1 and localhost) and a worker and an admin token into
+//! `<out>/secrets/` (mode 0700, files 0600; `sacmrl_runtime::security::generate_secrets`), and
+//! hands them to its children as file paths in environment variables (`SACMRL_TLS_*`,
+//! `SACMRL_*_TOKEN_FILE`), never as values on a command line. The servers (scheduler,
+//! learner, Control) serve TLS and check tokens; workers present the worker token. The
+//! discovery file and `cluster.json` (both mode 0600) name the CA and the admin token file, so
+//! `sacmrl status` and `sacmrl scale` of the same user connect without flags. `--insecure`
+//! (plaintext, no tokens) is refused unless every listen address is loopback.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -45,6 +55,30 @@ pub struct ClusterFile {
     /// The learner's bound Prometheus `/metrics` address (absent when off).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learner_metrics_addr: Option<String>,
+    /// The CA certificate that signed the servers' certificates (absent: `--insecure`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tls_ca: Option<String>,
+    /// The admin token's file (what `sacmrl status` and `sacmrl scale` present).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub admin_token_file: Option<String>,
+    /// Plaintext without tokens (`sacmrl train --insecure`, loopback only).
+    #[serde(default)]
+    pub insecure: bool,
+}
+
+impl ClusterFile {
+    /// The client security to talk to this training: its CA and admin token, or plaintext.
+    pub fn client_security(&self) -> Result<sacmrl_runtime::security::ClientSecurity> {
+        if self.insecure {
+            return Ok(sacmrl_runtime::security::ClientSecurity::insecure());
+        }
+        let args = sacmrl_runtime::security::SecurityArgs {
+            tls_ca: self.tls_ca.as_ref().map(PathBuf::from),
+            token_file: self.admin_token_file.as_ref().map(PathBuf::from),
+            ..Default::default()
+        };
+        args.client(&[&self.learner_addr, &self.control_addr])
+    }
 }
 
 /// The directory of discovery files (one per running local training).
@@ -100,6 +134,10 @@ pub struct ClusterArgs {
     /// logs its bound address).
     #[arg(long)]
     pub worker_metrics_listen: Option<String>,
+    /// Plaintext gRPC without TLS or tokens. Refused unless every listen address is loopback;
+    /// by default each run gets its own certificates and tokens in `<out>/secrets/`.
+    #[arg(long, env = "SACMRL_INSECURE")]
+    pub insecure: bool,
 }
 
 /// The worker processes of a local training.
@@ -111,6 +149,8 @@ struct Workers {
     n_envs: Option<usize>,
     metrics_listen: Option<String>,
     log_dir: PathBuf,
+    /// The workers' TLS CA and token (or `--insecure`).
+    security: sacmrl_runtime::security::SecurityArgs,
     next_index: usize,
     children: Vec<(String, Child)>,
     /// Exit times of crashed workers in the last minute (a crash loop stops the training).
@@ -132,6 +172,15 @@ fn wait_or_kill(child: &mut Child, timeout: Duration) {
     }
     let _ = child.kill();
     let _ = child.wait();
+}
+
+/// Gives a child process `security` through environment variables (file paths, never token
+/// values) and removes token values the supervisor's own environment may hold.
+fn with_security(cmd: &mut Command, security: &sacmrl_runtime::security::SecurityArgs) {
+    cmd.envs(security.to_env());
+    for k in sacmrl_runtime::security::SecurityArgs::VALUE_ENV {
+        cmd.env_remove(k);
+    }
 }
 
 fn log_file(dir: &Path, name: &str) -> Result<std::fs::File> {
@@ -159,6 +208,7 @@ impl Workers {
         if let Some(m) = &self.metrics_listen {
             cmd.args(["--metrics-listen", m]);
         }
+        with_security(&mut cmd, &self.security);
         let log = log_file(&self.log_dir, &format!("worker-{id}"))?;
         let child = cmd
             .stdin(Stdio::null())
@@ -293,12 +343,15 @@ fn start_service(
     exe: &Path,
     name: &'static str,
     args: &[String],
+    security: &sacmrl_runtime::security::SecurityArgs,
     ready: &Path,
     log_dir: &Path,
 ) -> Result<(Service, sacmrl_runtime::ReadyFile)> {
     let _ = std::fs::remove_file(ready);
     let log = log_file(log_dir, name)?;
-    let mut child = Command::new(exe)
+    let mut cmd = Command::new(exe);
+    with_security(&mut cmd, security);
+    let mut child = cmd
         .arg(name)
         .args(args)
         .arg("--ready-file")
@@ -376,6 +429,7 @@ pub fn run_cluster(
         std::process::id()
     );
     let cfg = resolved.display().to_string();
+    let security = RunSecurity::prepare(out, args)?;
     let metrics_flag = |flag: &Option<String>| -> Vec<String> {
         flag.iter()
             .flat_map(|m| ["--metrics-listen".to_string(), m.clone()])
@@ -401,6 +455,7 @@ pub fn run_cluster(
         .into_iter()
         .chain(metrics_flag(&args.scheduler_metrics_listen))
         .collect::<Vec<_>>(),
+        &security.servers,
         &out.join(".scheduler.ready"),
         &log_dir,
     )?;
@@ -427,6 +482,7 @@ pub fn run_cluster(
         .into_iter()
         .chain(metrics_flag(&args.learner_metrics_listen))
         .collect::<Vec<_>>(),
+        &security.servers,
         &out.join(".learner.ready"),
         &log_dir,
     );
@@ -452,6 +508,7 @@ pub fn run_cluster(
         n_envs: args.n_envs,
         metrics_listen: args.worker_metrics_listen.clone(),
         log_dir: log_dir.clone(),
+        security: security.workers.clone(),
         next_index: 0,
         children: Vec::new(),
         crashes: Default::default(),
@@ -470,11 +527,17 @@ pub fn run_cluster(
             started_unix_ms: sacmrl_proto::net::unix_ms(),
             scheduler_metrics_addr: scheduler_ready.metrics_addr.clone(),
             learner_metrics_addr: learner_ready.metrics_addr.clone(),
+            tls_ca: security.ca_file.as_ref().map(|p| p.display().to_string()),
+            admin_token_file: security
+                .admin_token_file
+                .as_ref()
+                .map(|p| p.display().to_string()),
+            insecure: args.insecure,
         };
         let json = serde_json::to_string_pretty(&info)?;
-        crate::files::write_atomic(&out.join("cluster.json"), json.as_bytes())?;
+        sacmrl_runtime::write_atomic_private(&out.join("cluster.json"), json.as_bytes())?;
         let discovery = discovery_dir().join(format!("{run_id}.json"));
-        sacmrl_runtime::write_atomic(&discovery, json.as_bytes())?;
+        sacmrl_runtime::write_atomic_private(&discovery, json.as_bytes())?;
         let _cleanup = RemoveOnDrop(discovery);
         let control = ControlService {
             workers: workers.clone(),
@@ -484,8 +547,12 @@ pub fn run_cluster(
         let stop_control = sacmrl_runtime::Shutdown::new();
         let sc = stop_control.clone();
         let health = rt.block_on(sacmrl_runtime::health_service(&["sacmrl.v1.Control"]));
+        let mut control_server = security
+            .servers
+            .server("control", &args.control_listen)?
+            .server()?;
         let server = rt.spawn(async move {
-            tonic::transport::Server::builder()
+            control_server
                 .add_service(health)
                 .add_service(sacmrl_proto::net::reflection_service())
                 .add_service(ControlServer::new(control))
@@ -497,7 +564,9 @@ pub fn run_cluster(
         });
         let interrupted = sacmrl_runtime::Shutdown::with_signal_thread()?;
         let _enter = rt.enter();
-        let mut client = LearnerClient::new(sacmrl_runtime::channel(&learner_addr)?);
+        let client_security = security.servers.client(&[&learner_addr])?;
+        let mut client =
+            LearnerClient::new(sacmrl_runtime::channel(&learner_addr, &client_security)?);
         let mut last_updates = 0;
         let finished = loop {
             std::thread::sleep(Duration::from_millis(500));
@@ -558,6 +627,67 @@ pub fn run_cluster(
     result
 }
 
+/// The TLS material and tokens of one local training, and what each child gets.
+struct RunSecurity {
+    /// The scheduler's, the learner's and the Control server's settings (their own client
+    /// calls present the worker token).
+    servers: sacmrl_runtime::security::SecurityArgs,
+    /// The workers' settings: the CA and the worker token.
+    workers: sacmrl_runtime::security::SecurityArgs,
+    ca_file: Option<PathBuf>,
+    admin_token_file: Option<PathBuf>,
+}
+
+impl RunSecurity {
+    /// Fresh secrets in `<out>/secrets/` (or plaintext with `--insecure` on loopback).
+    fn prepare(out: &Path, args: &ClusterArgs) -> Result<Self> {
+        use sacmrl_runtime::security::{Role, SecurityArgs, generate_secrets, is_loopback};
+        if args.insecure {
+            for (flag, addr) in [
+                ("--scheduler-listen", &args.scheduler_listen),
+                ("--learner-listen", &args.learner_listen),
+                ("--control-listen", &args.control_listen),
+            ] {
+                if !is_loopback(addr) {
+                    bail!(
+                        "--insecure (plaintext gRPC without tokens) is only allowed on loopback                          addresses; {flag} is `{addr}`"
+                    );
+                }
+            }
+            tracing::warn!("--insecure: plaintext gRPC without tokens on loopback");
+            let insecure = SecurityArgs {
+                insecure: true,
+                ..Default::default()
+            };
+            return Ok(Self {
+                servers: insecure.clone(),
+                workers: insecure,
+                ca_file: None,
+                admin_token_file: None,
+            });
+        }
+        let dir = out.join("secrets");
+        let names: Vec<String> = ["127.0.0.1", "localhost", "::1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let files = generate_secrets(&dir, &names)
+            .with_context(|| format!("generating this run's TLS material in {}", dir.display()))?;
+        let servers = SecurityArgs::from_dir(&dir, Role::Worker);
+        let workers = SecurityArgs {
+            tls_ca: Some(files.ca_cert()),
+            token_file: Some(files.worker_token()),
+            ..Default::default()
+        };
+        Ok(Self {
+            servers,
+            workers,
+            ca_file: Some(files.ca_cert()),
+            admin_token_file: Some(files.admin_token()),
+        })
+    }
+}
+
 /// Puts the sampler state that the stopped scheduler saved into the learner's checkpoint as
 /// `scheduler.json`, so that a cluster run leaves the same run directory as an in-process one
 /// (`sacmrl_train::checkpoint`). The scheduler's own state file stays what it resumes from.
@@ -589,6 +719,27 @@ pub struct StatusArgs {
     /// Print one JSON object (keys include policy_version, vessel_steps, workers, collision_rate).
     #[arg(long)]
     pub json: bool,
+    /// TLS CA and token (default: those of the training running on this host).
+    #[command(flatten)]
+    pub security: sacmrl_runtime::security::SecurityArgs,
+}
+
+/// The client security of `status`/`scale`: explicit flags or environment first, else the
+/// discovered local training's CA and admin token.
+fn cli_security(
+    args: &sacmrl_runtime::security::SecurityArgs,
+    discovered: Option<&ClusterFile>,
+    addr: &str,
+) -> Result<sacmrl_runtime::security::ClientSecurity> {
+    let explicit = args.insecure
+        || args
+            .tls_ca
+            .as_ref()
+            .is_some_and(|p| !p.as_os_str().is_empty());
+    match discovered {
+        Some(c) if !explicit => c.client_security(),
+        _ => args.client(&[addr]),
+    }
 }
 
 /// The status JSON of `sacmrl status --json`.
@@ -618,16 +769,20 @@ struct StatusJson {
 }
 
 pub fn run_status(args: StatusArgs) -> Result<()> {
+    let discovered =
+        discover().filter(|c| args.learner.as_deref().is_none_or(|l| l == c.learner_addr));
     let addr = args
         .learner
-        .or_else(|| discover().map(|c| c.learner_addr))
+        .clone()
+        .or_else(|| discovered.as_ref().map(|c| c.learner_addr.clone()))
         .unwrap_or_else(|| sacmrl_proto::net::DEFAULT_LEARNER_ADDR.to_string());
+    let security = cli_security(&args.security, discovered.as_ref(), &addr)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
     let st = rt
         .block_on(async {
-            let mut c = LearnerClient::new(sacmrl_runtime::channel(&addr)?);
+            let mut c = LearnerClient::new(sacmrl_runtime::channel(&addr, &security)?);
             let r = tokio::time::timeout(
                 Duration::from_secs(5),
                 c.get_status(v1::GetStatusRequest {}),
@@ -713,19 +868,27 @@ pub struct ScaleArgs {
     /// this host, else 127.0.0.1:50053).
     #[arg(long)]
     pub control: Option<String>,
+    /// TLS CA and admin token (default: those of the training running on this host).
+    #[command(flatten)]
+    pub security: sacmrl_runtime::security::SecurityArgs,
 }
 
 pub fn run_scale(args: ScaleArgs) -> Result<()> {
+    let discovered =
+        discover().filter(|c| args.control.as_deref().is_none_or(|a| a == c.control_addr));
     let addr = args
         .control
-        .or_else(|| discover().map(|c| c.control_addr))
+        .clone()
+        .or_else(|| discovered.as_ref().map(|c| c.control_addr.clone()))
         .unwrap_or_else(|| sacmrl_proto::net::DEFAULT_CONTROL_ADDR.to_string());
+    let security = cli_security(&args.security, discovered.as_ref(), &addr)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
     let reply = rt
         .block_on(async {
-            let mut c = v1::control_client::ControlClient::new(sacmrl_runtime::channel(&addr)?);
+            let mut c =
+                v1::control_client::ControlClient::new(sacmrl_runtime::channel(&addr, &security)?);
             let r = tokio::time::timeout(
                 Duration::from_secs(10),
                 c.scale(v1::ScaleRequest {

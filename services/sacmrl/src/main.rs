@@ -12,6 +12,7 @@ mod cluster;
 mod export;
 mod files;
 mod scenario_cmd;
+mod secrets_cmd;
 mod simulate;
 mod suite_cmd;
 mod train_cmd;
@@ -52,6 +53,9 @@ enum Command {
     Status(cluster::StatusArgs),
     /// Change the number of worker processes of a running `sacmrl train`.
     Scale(cluster::ScaleArgs),
+    /// TLS material and tokens of a cluster (`secrets generate`).
+    #[command(subcommand)]
+    Secrets(secrets_cmd::SecretsCommand),
     /// Run the scheduler service (TSHR task leases over gRPC).
     Scheduler(sacmrl_scheduler_svc::SchedulerCli),
     /// Run the learner service (trajectory ingest, updates, policy snapshots, Act).
@@ -78,6 +82,7 @@ fn main() -> ExitCode {
         Command::Export(args) => export::run(args),
         Command::Status(args) => cluster::run_status(args),
         Command::Scale(args) => cluster::run_scale(args),
+        Command::Secrets(cmd) => secrets_cmd::run(cmd),
         Command::Scheduler(args) => sacmrl_scheduler_svc::run_cli(args),
         Command::Learner(args) => sacmrl_learner_svc::run_cli(args),
         Command::Worker(args) => sacmrl_rollout_worker::run_cli(args),

@@ -44,8 +44,7 @@ fn shm_and_grpc_workers_both_deliver_and_the_policy_version_advances() {
         st.rejected
     );
     // The CLI reads the same status.
-    let o = std::process::Command::new(bin())
-        .args(["status", "--learner", &laddr, "--json"])
+    let o = command(&["status", "--learner", &laddr, "--json"])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -78,11 +78,12 @@ fn port_of(addr: &str) -> u16 {
         .unwrap_or_else(|| panic!("no port in {addr:?}"))
 }
 
-/// `http://host:port` -> (host, port).
+/// `https://host:port` (or `http://`, for the Grafana datasource) -> (host, port).
 fn host_port(url: &str) -> (String, u16) {
     let rest = url
-        .strip_prefix("http://")
-        .unwrap_or_else(|| panic!("{url:?} is not an http:// address"));
+        .strip_prefix("https://")
+        .or_else(|| url.strip_prefix("http://"))
+        .unwrap_or_else(|| panic!("{url:?} is not an http(s):// address"));
     let (host, port) = rest
         .rsplit_once(':')
         .unwrap_or_else(|| panic!("{url:?} has no port"));
@@ -310,6 +311,72 @@ fn compose_file_matches_the_services() {
     let sched: SchedulerCmd = parse("sacmrl-scheduler", &command("scheduler"));
     let learner: LearnerCmd = parse("sacmrl-learner", &command("learner"));
     let worker: WorkerCmd = parse("sacmrl-rollout-worker", &command("rollout-worker"));
+
+    // TLS and tokens: every file a service's flags name is a compose secret the service has
+    // (/run/secrets/<name>), from a file of `sacmrl secrets generate`; workers get only the CA
+    // and the worker token.
+    let top_secrets = c["secrets"].as_object().expect("top-level secrets");
+    let secret_files = |name: &str, sec: &sacmrl_runtime::security::SecurityArgs| {
+        assert!(!sec.insecure, "{name}: --insecure");
+        let has: BTreeSet<String> = strings(&services[name]["secrets"]).into_iter().collect();
+        let mut files = BTreeSet::new();
+        for path in [
+            &sec.tls_cert,
+            &sec.tls_key,
+            &sec.tls_ca,
+            &sec.token_file,
+            &sec.worker_token_file,
+            &sec.admin_token_file,
+        ]
+        .into_iter()
+        .flatten()
+        {
+            let secret = path
+                .strip_prefix("/run/secrets")
+                .unwrap_or_else(|_| panic!("{name}: {} is not a secret", path.display()))
+                .to_string_lossy()
+                .into_owned();
+            assert!(has.contains(&secret), "{name} lacks secret {secret}");
+            let file = top_secrets[&secret]["file"].as_str().unwrap();
+            assert!(file.starts_with("./secrets/"), "{secret}: {file}");
+            files.insert(file.rsplit('/').next().unwrap().to_string());
+        }
+        files
+    };
+    let set = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<BTreeSet<_>>();
+    assert_eq!(
+        secret_files("scheduler", &sched.args.security),
+        set(&["admin.token", "server.key", "server.pem", "worker.token"])
+    );
+    assert_eq!(
+        secret_files("learner", &learner.args.security),
+        set(&[
+            "admin.token",
+            "ca.pem",
+            "server.key",
+            "server.pem",
+            "worker.token"
+        ])
+    );
+    assert_eq!(
+        secret_files("rollout-worker", &worker.args.security),
+        set(&["ca.pem", "worker.token"])
+    );
+    assert_eq!(
+        strings(&services["rollout-worker"]["secrets"]).len(),
+        2,
+        "workers hold no other secret"
+    );
+    for addr in [
+        &learner.args.scheduler,
+        &worker.args.scheduler,
+        &worker.args.learner,
+    ] {
+        assert!(addr.starts_with("https://"), "{addr}");
+    }
+    // The secrets never enter an image or the repository.
+    assert!(read(".dockerignore").lines().any(|l| l.trim() == "secrets"));
+    assert!(read(".gitignore").lines().any(|l| l.trim() == "/secrets"));
 
     // Configs come from ./configs mounted at /etc/sacmrl and load.
     for (name, cfg) in [
@@ -638,9 +705,15 @@ fn kubernetes_manifests_match_the_services() {
     let sched_cfg = config_of(w, &s.args.config);
     pvc_backed(w, &s.args.state_file);
     assert_eq!(w["spec"]["replicas"], 1);
+    // TCP probes on the gRPC port: the kubelet's gRPC probe speaks no TLS.
+    for probe in ["readinessProbe", "livenessProbe"] {
+        assert_eq!(c[probe]["tcpSocket"]["port"], "grpc", "scheduler {probe}");
+    }
+    let sched_secrets = secret_files_of(&k, w, &s.args.security);
     assert_eq!(
-        c["readinessProbe"]["grpc"]["port"].as_u64(),
-        Some(grpc.into())
+        sched_secrets,
+        names_set(&["admin.token", "server.key", "server.pem", "worker.token"]),
+        "the scheduler's secret files"
     );
 
     // Learner.
@@ -667,6 +740,22 @@ fn kubernetes_manifests_match_the_services() {
     let (h, p) = host_port(&l.args.scheduler);
     k.service_for(&h, p);
     assert_eq!(p, grpc);
+    assert!(l.args.scheduler.starts_with("https://"));
+    for probe in ["readinessProbe", "livenessProbe"] {
+        assert_eq!(c[probe]["tcpSocket"]["port"], "grpc", "learner {probe}");
+    }
+    let learner_secrets = secret_files_of(&k, w, &l.args.security);
+    assert_eq!(
+        learner_secrets,
+        names_set(&[
+            "admin.token",
+            "ca.pem",
+            "server.key",
+            "server.pem",
+            "worker.token"
+        ]),
+        "the learner's secret files"
+    );
     // One config for both, so their task/env expectations agree.
     assert_eq!(sched_cfg.to_toml_string(), learner_cfg.to_toml_string());
 
@@ -682,6 +771,29 @@ fn kubernetes_manifests_match_the_services() {
     let (h, p) = host_port(&wk.args.learner);
     k.service_for(&h, p);
     assert_eq!((h.as_str(), p), ("sacmrl-learner", lgrpc));
+    assert!(wk.args.scheduler.starts_with("https://") && wk.args.learner.starts_with("https://"));
+    // A worker pod holds the CA and the worker token, nothing else: no server key, no admin
+    // token on any of its volumes.
+    let worker_secrets = secret_files_of(&k, w, &wk.args.security);
+    assert_eq!(
+        worker_secrets,
+        names_set(&["ca.pem", "worker.token"]),
+        "the worker's secret files"
+    );
+    for v in w["spec"]["template"]["spec"]["volumes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+    {
+        if let Some(name) = v["secret"]["secretName"].as_str() {
+            let files = generated_secret(&k, name);
+            assert!(
+                !files.contains("server.key") && !files.contains("admin.token"),
+                "worker pods mount {name} with {files:?}"
+            );
+        }
+    }
+    network_policies_admit_only_who_needs_each_port(&k);
     let wmetrics = port_of(wk.args.metrics_listen.as_deref().unwrap());
     assert_eq!(wmetrics, container_port(c, "metrics"));
     assert_eq!(wmetrics, sacmrl_metrics::DEFAULT_WORKER_METRICS_PORT);
@@ -721,6 +833,169 @@ fn kubernetes_manifests_match_the_services() {
         .map(|i| i["name"].as_str().unwrap().to_string())
         .collect();
     assert_eq!(kust_images, k8s_images);
+}
+
+fn names_set(v: &[&str]) -> BTreeSet<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+/// The file names of the kustomization's generated Secret `name`.
+fn generated_secret(_k: &K8s, name: &str) -> BTreeSet<String> {
+    let kust = &yaml_docs("deploy/k8s/kustomization.yaml")[0];
+    let generator = kust["secretGenerator"]
+        .as_array()
+        .expect("deploy/k8s/kustomization.yaml has a secretGenerator")
+        .iter()
+        .find(|g| g["name"] == name)
+        .unwrap_or_else(|| panic!("no generated Secret {name}"));
+    strings(&generator["files"])
+        .iter()
+        .map(|f| {
+            assert!(
+                f.starts_with("secrets/"),
+                "{name}: {f} is not a file of `sacmrl secrets generate --out deploy/k8s/secrets`"
+            );
+            f.rsplit('/').next().unwrap().to_string()
+        })
+        .collect()
+}
+
+/// Every TLS and token file a workload's arguments name, checked to lie on a volume of a
+/// generated Secret that holds a file of that name; returns the file names.
+fn secret_files_of(
+    k: &K8s,
+    w: &Value,
+    sec: &sacmrl_runtime::security::SecurityArgs,
+) -> BTreeSet<String> {
+    assert!(!sec.insecure, "{}: --insecure", w["metadata"]["name"]);
+    let mut names = BTreeSet::new();
+    for path in [
+        &sec.tls_cert,
+        &sec.tls_key,
+        &sec.tls_ca,
+        &sec.token_file,
+        &sec.worker_token_file,
+        &sec.admin_token_file,
+    ]
+    .into_iter()
+    .flatten()
+    {
+        let (vol, mount) = volume_for(w, path);
+        let secret = vol["secret"]["secretName"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{} is not on a Secret volume", path.display()));
+        let file = path
+            .strip_prefix(&mount)
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
+        assert!(
+            generated_secret(k, secret).contains(&file),
+            "Secret {secret} has no {file}"
+        );
+        names.insert(file);
+    }
+    names
+}
+
+/// One default-deny ingress policy; then, per workload port, the only peers admitted: the
+/// scheduler's gRPC from workers and the learner, the learner's gRPC from workers, every
+/// metrics port from Prometheus, nothing else.
+fn network_policies_admit_only_who_needs_each_port(k: &K8s) {
+    let policies = k.all("NetworkPolicy");
+    let deny: Vec<&&Value> = policies
+        .iter()
+        .filter(|p| {
+            p["spec"]["podSelector"]
+                .as_object()
+                .is_some_and(|o| o.is_empty())
+                && p["spec"]["ingress"].is_null()
+        })
+        .collect();
+    assert_eq!(deny.len(), 1, "one default-deny ingress policy");
+    assert_eq!(strings(&deny[0]["spec"]["policyTypes"]), ["Ingress"]);
+    let app_of = |w: &Value| {
+        w["spec"]["template"]["metadata"]["labels"]["app"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    let expected: BTreeMap<(&str, &str), BTreeSet<String>> = [
+        (
+            ("sacmrl-scheduler", "grpc"),
+            ["app=sacmrl-learner", "app=sacmrl-rollout-worker"],
+        ),
+        (
+            ("sacmrl-learner", "grpc"),
+            ["app=sacmrl-rollout-worker", ""],
+        ),
+        (
+            ("sacmrl-scheduler", "metrics"),
+            ["app.kubernetes.io/name=prometheus", ""],
+        ),
+        (
+            ("sacmrl-learner", "metrics"),
+            ["app.kubernetes.io/name=prometheus", ""],
+        ),
+        (
+            ("sacmrl-rollout-worker", "metrics"),
+            ["app.kubernetes.io/name=prometheus", ""],
+        ),
+    ]
+    .into_iter()
+    .map(|(k, v)| {
+        (
+            k,
+            v.into_iter()
+                .filter(|s| !s.is_empty())
+                .map(String::from)
+                .collect(),
+        )
+    })
+    .collect();
+    let mut seen = BTreeMap::new();
+    for p in policies.iter().filter(|p| !p["spec"]["ingress"].is_null()) {
+        let app = p["spec"]["podSelector"]["matchLabels"]["app"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{}: selects no app", p["metadata"]["name"]));
+        assert_eq!(strings(&p["spec"]["policyTypes"]), ["Ingress"]);
+        for rule in p["spec"]["ingress"].as_array().unwrap() {
+            let peers: BTreeSet<String> = rule["from"]
+                .as_array()
+                .expect("every rule names its peers")
+                .iter()
+                .map(|f| {
+                    let labels = f["podSelector"]["matchLabels"].as_object().unwrap();
+                    assert_eq!(labels.len(), 1);
+                    let (key, v) = labels.iter().next().unwrap();
+                    format!("{key}={}", v.as_str().unwrap())
+                })
+                .collect();
+            for port in rule["ports"].as_array().unwrap() {
+                let name = port["port"].as_str().expect("named ports").to_string();
+                assert!(
+                    seen.insert((app.to_string(), name.clone()), peers.clone())
+                        .is_none(),
+                    "{app} port {name} is admitted by more than one rule"
+                );
+            }
+        }
+    }
+    for w in k.workloads() {
+        let app = app_of(w);
+        for port in container(w)["ports"].as_array().unwrap() {
+            let name = port["name"].as_str().unwrap();
+            let want = expected
+                .get(&(app.as_str(), name))
+                .unwrap_or_else(|| panic!("{app} port {name}: no expected peers"));
+            assert_eq!(
+                seen.get(&(app.clone(), name.to_string())),
+                Some(want),
+                "who reaches {app} port {name}"
+            );
+        }
+    }
+    assert_eq!(seen.len(), expected.len(), "policies for ports no pod has");
 }
 
 #[test]

@@ -108,6 +108,14 @@ fn the_python_client_is_accepted_and_trains_the_policy() {
     client
         .arg(repo_root().join(EXAMPLE).join("client.py"))
         .args(["--scheduler", &saddr, "--learner", &laddr])
+        // TLS with the test CA and the worker token, as a remote simulator runs.
+        .arg("--tls-ca")
+        .arg(secrets().join(sacmrl_runtime::security::CA_CERT_FILE))
+        .args(["--tls-domain", "localhost"])
+        .env(
+            "SACMRL_TOKEN_FILE",
+            secrets().join(sacmrl_runtime::security::WORKER_TOKEN_FILE),
+        )
         .args([
             "--meta-rollouts",
             "16",

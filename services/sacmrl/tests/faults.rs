@@ -323,10 +323,7 @@ fn a_panicking_training_thread_turns_health_not_serving_and_exits_non_zero() {
     let (mut learner, laddr) = start_learner_with_env(d, &cfg, &saddr, &run, "127.0.0.1:0", &hook);
     assert_eq!(health(&rt, &laddr), Some(1));
     // Watch the health before the failure: the stream reports NOT_SERVING.
-    let ch = tonic::transport::Endpoint::from_shared(format!("http://{laddr}"))
-        .unwrap()
-        .connect_lazy();
-    let mut hc = tonic_health::pb::health_client::HealthClient::new(ch);
+    let mut hc = tonic_health::pb::health_client::HealthClient::new(channel(&laddr));
     let mut watch = rt
         .block_on(hc.watch(tonic_health::pb::HealthCheckRequest {
             service: "sacmrl.v1.Learner".into(),

@@ -52,6 +52,8 @@ pub struct SchedulerArgs {
     pub ready_file: Option<PathBuf>,
     /// Prometheus `/metrics` address (`None`: the best-effort default 127.0.0.1:9101; `off`).
     pub metrics_listen: Option<String>,
+    /// TLS and the tokens the server accepts (`sacmrl_runtime::security`).
+    pub security: sacmrl_runtime::security::ServerSecurity,
 }
 
 /// What the state file holds.
@@ -460,7 +462,8 @@ pub async fn serve(
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
     let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     let sd = shutdown.clone();
-    tonic::transport::Server::builder()
+    args.security
+        .server()?
         .add_service(health)
         .add_service(sacmrl_proto::net::reflection_service())
         .add_service(api)
@@ -506,10 +509,13 @@ pub struct SchedulerCli {
     /// 127.0.0.1:9101, best effort: if that port is busy the scheduler runs without metrics.
     #[arg(long)]
     pub metrics_listen: Option<String>,
+    #[command(flatten)]
+    pub security: sacmrl_runtime::security::SecurityArgs,
 }
 
 /// Runs the scheduler process until SIGTERM/SIGINT.
 pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
+    let security = cli.security.server("scheduler", &cli.listen)?;
     let config = load_config(&cli.config)?;
     let args = SchedulerArgs {
         config,
@@ -520,6 +526,7 @@ pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
         persist_every_ms: cli.persist_every_ms,
         ready_file: cli.ready_file,
         metrics_listen: cli.metrics_listen,
+        security,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -1,5 +1,11 @@
 //! Real processes on loopback: start the scheduler, learner and workers of the `sacmrl` binary,
 //! talk to them over gRPC, stop or kill them.
+//!
+//! Security set-up lives here, once: every test binary generates one set of TLS material and
+//! tokens ([`secrets`]); [`spawn`] gives it to the role processes (`scheduler`, `learner`,
+//! `worker`) through environment variables (file paths only), [`client_security`] and the
+//! clients below use it (the worker token), and [`command`] runs any other `sacmrl` command
+//! with it (the admin token). `sacmrl train` makes its own per-run secrets.
 
 #![allow(dead_code)]
 
@@ -10,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use sacmrl_proto::v1;
 use sacmrl_rollout::{MetaRollout, RolloutError, RolloutWorker, TaskSupplier, WorkerConfig};
+use sacmrl_runtime::security::{ClientSecurity, Role, SecurityArgs};
 use sacmrl_scheduler::TaskSpec;
 use sacmrl_sim::EnvConfig;
 
@@ -88,12 +95,69 @@ impl Drop for Proc {
     }
 }
 
+/// This test binary's TLS material and tokens (generated once, in a temporary directory).
+pub fn secrets() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::Builder::new()
+            .prefix("sacmrl-test-secrets-")
+            .tempdir()
+            .unwrap()
+            .keep();
+        let names: Vec<String> = ["127.0.0.1", "localhost"].map(String::from).to_vec();
+        sacmrl_runtime::security::generate_secrets(&dir, &names).unwrap();
+        dir
+    })
+}
+
+/// The environment that gives a process the test secrets, presenting the token of `role`.
+pub fn security_env(role: Role) -> Vec<(&'static str, String)> {
+    SecurityArgs::from_dir(secrets(), role).to_env()
+}
+
+/// The token of `role`.
+pub fn token(role: Role) -> String {
+    let f = match role {
+        Role::Worker => sacmrl_runtime::security::WORKER_TOKEN_FILE,
+        Role::Admin => sacmrl_runtime::security::ADMIN_TOKEN_FILE,
+    };
+    std::fs::read_to_string(secrets().join(f)).unwrap()
+}
+
+/// A client of the test's servers: the test CA and the token of `role`.
+pub fn client_security(role: Role) -> ClientSecurity {
+    SecurityArgs::from_dir(secrets(), role)
+        .client(&["127.0.0.1:1"])
+        .unwrap()
+}
+
+/// `sacmrl <args>` with the test secrets and the admin token (for `status --learner ADDR`
+/// and other clients of servers started by [`spawn`]).
+pub fn command(args: &[&str]) -> Command {
+    let mut c = Command::new(bin());
+    c.args(args).envs(security_env(Role::Admin));
+    for k in SecurityArgs::VALUE_ENV {
+        c.env_remove(k);
+    }
+    c
+}
+
+/// Starts `sacmrl <args>`; the roles (`scheduler`, `learner`, `worker`) get the test secrets.
 pub fn spawn(dir: &Path, name: &str, args: &[String]) -> Proc {
     spawn_with_env(dir, name, args, &[])
 }
 
-/// [`spawn`] with extra environment variables.
+/// [`spawn`] with extra environment variables (which override the security ones).
 pub fn spawn_with_env(dir: &Path, name: &str, args: &[String], envs: &[(&str, &str)]) -> Proc {
+    let is_role = matches!(
+        args.first().map(String::as_str),
+        Some("scheduler" | "learner" | "worker")
+    );
+    let security = if is_role {
+        security_env(Role::Worker)
+    } else {
+        Vec::new()
+    };
     let log = dir.join(format!("{name}.log"));
     let f = std::fs::OpenOptions::new()
         .create(true)
@@ -105,6 +169,7 @@ pub fn spawn_with_env(dir: &Path, name: &str, args: &[String], envs: &[(&str, &s
         .current_dir(repo_root())
         .env("TMPDIR", dir)
         .env("RUST_LOG", "info")
+        .envs(security)
         .envs(envs.iter().copied())
         .stdin(Stdio::null())
         .stdout(f.try_clone().unwrap())
@@ -281,22 +346,26 @@ pub fn rt() -> tokio::runtime::Runtime {
         .unwrap()
 }
 
-pub fn learner_client(addr: &str) -> v1::learner_client::LearnerClient<tonic::transport::Channel> {
-    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .connect_lazy();
-    v1::learner_client::LearnerClient::new(ch)
+/// A lazily connecting channel to a test server with `security`.
+pub fn channel_with(addr: &str, security: &ClientSecurity) -> sacmrl_runtime::Channel {
+    sacmrl_runtime::channel(addr, security).unwrap()
+}
+
+/// A channel to a test server with the worker token.
+pub fn channel(addr: &str) -> sacmrl_runtime::Channel {
+    channel_with(addr, &client_security(Role::Worker))
+}
+
+pub fn learner_client(addr: &str) -> v1::learner_client::LearnerClient<sacmrl_runtime::Channel> {
+    v1::learner_client::LearnerClient::new(channel(addr))
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20)
 }
 
 pub fn scheduler_client(
     addr: &str,
-) -> v1::scheduler_client::SchedulerClient<tonic::transport::Channel> {
-    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .connect_lazy();
-    v1::scheduler_client::SchedulerClient::new(ch)
+) -> v1::scheduler_client::SchedulerClient<sacmrl_runtime::Channel> {
+    v1::scheduler_client::SchedulerClient::new(channel(addr))
 }
 
 pub fn status(rt: &tokio::runtime::Runtime, addr: &str) -> Option<v1::TrainingStatus> {
@@ -355,10 +424,7 @@ pub fn free_port() -> u16 {
 /// The gRPC health of the whole server (`""`): `Some(status)` (1 = SERVING, 2 = NOT_SERVING)
 /// or `None` when it does not answer.
 pub fn health(rt: &tokio::runtime::Runtime, addr: &str) -> Option<i32> {
-    let ch = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .connect_lazy();
-    let mut c = tonic_health::pb::health_client::HealthClient::new(ch);
+    let mut c = tonic_health::pb::health_client::HealthClient::new(channel(addr));
     rt.block_on(async {
         tokio::time::timeout(
             Duration::from_secs(3),
@@ -419,7 +485,7 @@ pub fn make_rollouts(
 
 pub struct GrpcSupplier<'a> {
     pub rt: &'a tokio::runtime::Runtime,
-    pub client: v1::scheduler_client::SchedulerClient<tonic::transport::Channel>,
+    pub client: v1::scheduler_client::SchedulerClient<sacmrl_runtime::Channel>,
     pub env: EnvConfig,
 }
 
