@@ -187,9 +187,25 @@ impl SecurityArgs {
         }
     }
 
+    /// Every environment variable these settings are read from (to remove from a child's
+    /// environment before [`SecurityArgs::to_env`], so nothing leaks in from the parent's).
+    pub const ENV: &[&str] = &[
+        "SACMRL_TLS_CERT",
+        "SACMRL_TLS_KEY",
+        "SACMRL_TLS_CA",
+        "SACMRL_TLS_DOMAIN",
+        "SACMRL_TOKEN_FILE",
+        "SACMRL_WORKER_TOKEN_FILE",
+        "SACMRL_ADMIN_TOKEN_FILE",
+        "SACMRL_INSECURE",
+        ENV_TOKEN,
+        ENV_WORKER_TOKEN,
+        ENV_ADMIN_TOKEN,
+    ];
+
     /// The environment variables that give a child process these settings (paths only, never
-    /// token values), for `Command::envs`. An unset setting is passed as an empty value, which
-    /// the child reads as unset, so nothing leaks in from the parent's own environment.
+    /// token values), for `Command::envs`; unset settings are left out (clap refuses an empty
+    /// path), so remove [`SecurityArgs::ENV`] first.
     pub fn to_env(&self) -> Vec<(&'static str, String)> {
         let p = |p: &Option<PathBuf>| p.as_ref().map(|p| p.display().to_string());
         vec![
@@ -203,7 +219,7 @@ impl SecurityArgs {
             ("SACMRL_INSECURE", Some(self.insecure.to_string())),
         ]
         .into_iter()
-        .map(|(k, v)| (k, v.unwrap_or_default()))
+        .filter_map(|(k, v)| Some((k, v.filter(|v| !v.is_empty())?)))
         .collect()
     }
 

@@ -177,10 +177,10 @@ fn wait_or_kill(child: &mut Child, timeout: Duration) {
 /// Gives a child process `security` through environment variables (file paths, never token
 /// values) and removes token values the supervisor's own environment may hold.
 fn with_security(cmd: &mut Command, security: &sacmrl_runtime::security::SecurityArgs) {
-    cmd.envs(security.to_env());
-    for k in sacmrl_runtime::security::SecurityArgs::VALUE_ENV {
+    for k in sacmrl_runtime::security::SecurityArgs::ENV {
         cmd.env_remove(k);
     }
+    cmd.envs(security.to_env());
 }
 
 fn log_file(dir: &Path, name: &str) -> Result<std::fs::File> {

@@ -239,6 +239,9 @@ fn train_scales_its_worker_processes_1_to_3_to_1_while_training() {
     let laddr = cluster["learner_addr"].as_str().unwrap().to_string();
     let rt = rt();
     let _enter = rt.enter();
+    // The run's own CA and worker token.
+    let sec = train_client_security(&out);
+    let status = |rt: &tokio::runtime::Runtime, laddr: &str| status_with(rt, laddr, &sec);
     // `sacmrl status` without an address finds this training (TMPDIR is the test's).
     let status_cli = || {
         let o = std::process::Command::new(bin())

@@ -135,10 +135,10 @@ pub fn client_security(role: Role) -> ClientSecurity {
 /// and other clients of servers started by [`spawn`]).
 pub fn command(args: &[&str]) -> Command {
     let mut c = Command::new(bin());
-    c.args(args).envs(security_env(Role::Admin));
-    for k in SecurityArgs::VALUE_ENV {
+    for k in SecurityArgs::ENV {
         c.env_remove(k);
     }
+    c.args(args).envs(security_env(Role::Admin));
     c
 }
 
@@ -368,8 +368,30 @@ pub fn scheduler_client(
     v1::scheduler_client::SchedulerClient::new(channel(addr))
 }
 
+/// A client of a `sacmrl train` run (run directory `out`), which makes its own secrets: its
+/// CA and worker token from `<out>/secrets/`.
+pub fn train_client_security(out: &Path) -> ClientSecurity {
+    let dir = out.join("secrets");
+    SecurityArgs {
+        tls_ca: Some(dir.join(sacmrl_runtime::security::CA_CERT_FILE)),
+        token_file: Some(dir.join(sacmrl_runtime::security::WORKER_TOKEN_FILE)),
+        ..Default::default()
+    }
+    .client(&["127.0.0.1:1"])
+    .unwrap()
+}
+
 pub fn status(rt: &tokio::runtime::Runtime, addr: &str) -> Option<v1::TrainingStatus> {
-    let mut c = learner_client(addr);
+    status_with(rt, addr, &client_security(Role::Worker))
+}
+
+/// [`status`] of a server with other secrets (a `sacmrl train` run: [`train_client_security`]).
+pub fn status_with(
+    rt: &tokio::runtime::Runtime,
+    addr: &str,
+    security: &ClientSecurity,
+) -> Option<v1::TrainingStatus> {
+    let mut c = v1::learner_client::LearnerClient::new(channel_with(addr, security));
     rt.block_on(async {
         tokio::time::timeout(
             Duration::from_secs(3),
