@@ -100,6 +100,9 @@ pub struct LearnerCli {
     /// A push stream not received whole within this long is cancelled (DEADLINE_EXCEEDED).
     #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_PUSH_STREAM_TIMEOUT_MS)]
     pub push_stream_timeout_ms: u64,
+    /// TLS and tokens: what the server accepts and what its scheduler client presents.
+    #[command(flatten)]
+    pub security: sacmrl_runtime::security::SecurityArgs,
 }
 
 /// The services the learner's health reports on (besides the whole server, `""`).
@@ -142,6 +145,8 @@ pub fn expectations(config: &TrainConfig) -> anyhow::Result<sacmrl_proto::Expect
 
 /// Runs the learner until training finished and `shutdown` fired.
 pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
+    let server_security = cli.security.server("learner", &cli.listen)?;
+    let client_security = cli.security.client(&[&cli.scheduler])?;
     let mut config = TrainConfig::load(&cli.config)
         .with_context(|| format!("loading {}", cli.config.display()))?;
     if let Some(u) = cli.updates {
@@ -277,8 +282,9 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     let (first, updates, [vessel_steps, agent_steps, episodes]) =
         first_rx.recv().context("learner start-up")??;
     let _enter = rt.enter();
-    let scheduler = SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler)?)
-        .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    let scheduler =
+        SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler, &client_security)?)
+            .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
     let rollout_bytes = max_rollout_bytes(
         &expect,
         config.task.episodes_per_task as usize * config.env.max_steps as usize,
@@ -321,7 +327,13 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         None => None,
     };
 
-    let served = rt.block_on(serve(&cli, shared.clone(), shutdown.clone(), health_server));
+    let served = rt.block_on(serve(
+        &cli,
+        &server_security,
+        shared.clone(),
+        shutdown.clone(),
+        health_server,
+    ));
     shared.stopping.store(true, Ordering::Relaxed);
     if let Some(t) = shm_thread {
         let _ = t.join();
@@ -335,6 +347,7 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
 
 async fn serve(
     cli: &LearnerCli,
+    security: &sacmrl_runtime::security::ServerSecurity,
     shared: Arc<Shared>,
     shutdown: Shutdown,
     health: tonic_health::pb::health_server::HealthServer<
@@ -364,7 +377,8 @@ async fn serve(
     let api = LearnerServer::new(service::LearnerService { shared })
         .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
-    tonic::transport::Server::builder()
+    security
+        .server()?
         .add_service(health)
         .add_service(sacmrl_proto::net::reflection_service())
         .add_service(api)

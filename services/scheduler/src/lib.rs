@@ -72,6 +72,8 @@ pub struct SchedulerArgs {
     pub metrics_listen: Option<String>,
     /// Caps on outstanding leases.
     pub lease_limits: LeaseLimits,
+    /// TLS and the tokens the server accepts (`sacmrl_runtime::security`).
+    pub security: sacmrl_runtime::security::ServerSecurity,
 }
 
 /// What the state file holds.
@@ -647,7 +649,8 @@ pub async fn serve(
         .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
     let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     let sd = shutdown.clone();
-    tonic::transport::Server::builder()
+    args.security
+        .server()?
         .add_service(health)
         .add_service(sacmrl_proto::net::reflection_service())
         .add_service(api)
@@ -699,10 +702,13 @@ pub struct SchedulerCli {
     /// Most leases one worker id holds at once (more: RESOURCE_EXHAUSTED).
     #[arg(long, default_value_t = limits::DEFAULT_MAX_LEASES_PER_WORKER)]
     pub max_leases_per_worker: usize,
+    #[command(flatten)]
+    pub security: sacmrl_runtime::security::SecurityArgs,
 }
 
 /// Runs the scheduler process until SIGTERM/SIGINT.
 pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
+    let security = cli.security.server("scheduler", &cli.listen)?;
     let config = load_config(&cli.config)?;
     let args = SchedulerArgs {
         config,
@@ -717,6 +723,7 @@ pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
             max_outstanding: cli.max_leases.max(1),
             max_per_worker: cli.max_leases_per_worker.max(1),
         },
+        security,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
