@@ -248,6 +248,13 @@ pub struct ShapedReward {
     /// most likely action (greedy, the deployment mode) does what its samples do. Default 0.
     #[serde(default)]
     pub rudder_change_weight: f64,
+    /// Which changes of the command `rudder_change_weight` charges: `"any"` (default, every
+    /// change) or `"reversal"` (only a command to the side opposite the last non-zero command,
+    /// charged by the swing between the two: steering back to midships and alterations to one
+    /// side stay free, so a correction of the course costs nothing and a dither between port and
+    /// starboard pays every half cycle).
+    #[serde(default)]
+    pub rudder_change_on: RudderChangeOn,
     /// Default 0.1.
     #[serde(default = "default_near_miss_weight")]
     pub near_miss_weight: f64,
@@ -276,6 +283,18 @@ pub struct ShapedReward {
     /// (1 NM).
     #[serde(default = "default_colregs_stand_on_m")]
     pub colregs_stand_on_m: f64,
+}
+
+/// Which rudder-command changes the shaped reward's `rudder_change_weight` charges.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RudderChangeOn {
+    /// Every change, |δc − δc_prev| / (2 δ_max).
+    #[default]
+    Any,
+    /// Only a reversal: a non-zero command of the opposite sign to the last non-zero command,
+    /// |δc − δc_side| / (2 δ_max) with δc_side that last non-zero command.
+    Reversal,
 }
 
 fn default_colregs_stand_on_m() -> f64 {
@@ -316,6 +335,7 @@ impl Default for ShapedReward {
             heading_weight: default_heading_weight(),
             rudder_weight: default_rudder_weight(),
             rudder_change_weight: 0.0,
+            rudder_change_on: RudderChangeOn::Any,
             near_miss_weight: default_near_miss_weight(),
             near_miss_distance_m: default_near_miss_distance_m(),
             step_penalty: default_step_penalty(),

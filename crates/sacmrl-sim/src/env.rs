@@ -40,7 +40,9 @@ use multiversion::multiversion;
 use serde::{Deserialize, Serialize};
 
 use crate::collision::{in_domain_sc, segment_min_distance_sq};
-use crate::config::{DoneVessels, EnvConfig, RewardConfig, RewardPreset, VesselCollisionModel};
+use crate::config::{
+    DoneVessels, EnvConfig, RewardConfig, RewardPreset, RudderChangeOn, VesselCollisionModel,
+};
 use crate::error::{Result, SimError};
 use crate::obs::{
     BOUNDARY_FEATURES, GOAL_BEARING_FEATURES, OBSTACLE_FEATURES, OWN_FEATURES, ROLE_FEATURES, TopK,
@@ -212,7 +214,11 @@ struct Slot {
     colregs: f64,
     /// The rudder command of the current step (at a reset, the initial rudder angle).
     command_rad: f64,
-    /// |command − previous command| / (2 δ_max) of the current step.
+    /// The last non-zero rudder command (0 until there is one): the side the rudder was last
+    /// put to, for `RudderChangeOn::Reversal`.
+    side_command_rad: f64,
+    /// The change of the command that `rudder_change_weight` charges this step, per full
+    /// travel 2 δ_max (`RudderChangeOn`).
     command_change: f64,
 }
 
@@ -263,6 +269,7 @@ impl Slot {
             near_miss: 0.0,
             colregs: 0.0,
             command_rad: 0.0,
+            side_command_rad: 0.0,
             command_change: 0.0,
         }
     }
@@ -520,6 +527,7 @@ impl BatchEnv {
             slot.path_length_m = 0.0;
             slot.steps_active = 0;
             slot.command_rad = slot.state.rudder_rad;
+            slot.side_command_rad = slot.state.rudder_rad;
             slot.command_change = 0.0;
         }
         let nv = scenario.vessels.len();
@@ -696,6 +704,7 @@ impl BatchEnv {
         let dt = self.config.time_step_s;
         let substeps = self.config.integration_substeps;
         let done = DoneRules::new(self.config.done_vessels);
+        let change_on = self.config.reward.shaped.rudder_change_on;
         if self.vo_episodes > 0 {
             self.vo_all();
         }
@@ -739,9 +748,17 @@ impl BatchEnv {
                     }
                 };
                 slot.path_length_m += slot.speed_mps * dt;
-                slot.command_change =
-                    (command - slot.command_rad).abs() * 0.5 / slot.dynamics.max_rudder_rad;
+                slot.command_change = command_change(
+                    change_on,
+                    command,
+                    slot.command_rad,
+                    slot.side_command_rad,
+                    slot.dynamics.max_rudder_rad,
+                );
                 slot.command_rad = command;
+                if command != 0.0 {
+                    slot.side_command_rad = command;
+                }
                 self.moving.push((e * mv + v) as u32);
             }
         }
@@ -1794,6 +1811,18 @@ fn clamp_f32(x: f64, lo: f64, hi: f64) -> f32 {
     v as f32
 }
 
+/// The change of the rudder command that `reward.shaped.rudder_change_weight` charges, per
+/// full travel 2 δ_max: every change (`Any`), or only a swing to the side opposite the last
+/// non-zero command `side` (`Reversal`).
+fn command_change(on: RudderChangeOn, command: f64, previous: f64, side: f64, max: f64) -> f64 {
+    let swing = match on {
+        RudderChangeOn::Any => command - previous,
+        RudderChangeOn::Reversal if command * side < 0.0 => command - side,
+        RudderChangeOn::Reversal => 0.0,
+    };
+    swing.abs() * 0.5 / max
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -2264,6 +2293,50 @@ mod tests {
         }
         let straight = [2u8; 6];
         assert_eq!(rewards(1.0, &straight), rewards(0.0, &straight));
+    }
+
+    /// `rudder_change_on = "reversal"`: a dither through midships (15° port, 0, 15° starboard,
+    /// 0, ...) pays 30/70 of the weight at every swing to the other side and nothing at the
+    /// steps to midships; putting the rudder over to one side and back (a course correction)
+    /// pays nothing at all.
+    #[test]
+    fn the_reversal_term_charges_only_a_swing_to_the_other_side() {
+        let s = scenario(
+            vec![vessel("A", Controller::Policy, 0.0, 0.0, 0.0, 0.0, 4000.0)],
+            vec![],
+        );
+        let rewards = |weight: f64, actions: &[u8]| -> Vec<f64> {
+            let mut config = EnvConfig::default();
+            config.reward.shaped.rudder_change_weight = weight;
+            config.reward.shaped.rudder_change_on = RudderChangeOn::Reversal;
+            let mut env = BatchEnv::new(config, 1, 1, s.clone()).unwrap();
+            let mut out = env.new_output();
+            actions
+                .iter()
+                .map(|&a| {
+                    env.step(&[a], &mut out, None).unwrap();
+                    f64::from(out.reward[0])
+                })
+                .collect()
+        };
+        let dither = [1u8, 2, 3, 2, 1, 2, 3];
+        let (with, without) = (rewards(1.0, &dither), rewards(0.0, &dither));
+        for (k, (w, o)) in with.iter().zip(&without).enumerate() {
+            let charged = if matches!(k, 2 | 4 | 6) {
+                30.0 / 70.0
+            } else {
+                0.0
+            };
+            assert!((o - w - charged).abs() < 1e-6, "step {k}: {w} {o}");
+        }
+        let correction = [0u8, 0, 1, 2, 2, 2];
+        assert_eq!(rewards(1.0, &correction), rewards(0.0, &correction));
+        // Hard port straight to hard starboard: the whole travel.
+        let (with, without) = (rewards(1.0, &[0, 4]), rewards(0.0, &[0, 4]));
+        assert!(
+            (without[1] - with[1] - 1.0).abs() < 1e-6,
+            "{with:?} {without:?}"
+        );
     }
 
     /// The rewards of all vessels at once equal `step_reward` of each, bit for bit: both

@@ -248,6 +248,7 @@ mod tests {
             heading_weight: 0.0,
             rudder_weight: 0.0,
             rudder_change_weight: 0.0,
+            rudder_change_on: crate::config::RudderChangeOn::Any,
             near_miss_weight: 0.0,
             near_miss_distance_m: 500.0,
             step_penalty: 0.0,
