@@ -222,7 +222,7 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
             .collect(),
     };
     let sched_call = |f: &dyn Fn(
-        &mut v1::scheduler_client::SchedulerClient<tonic::transport::Channel>,
+        &mut v1::scheduler_client::SchedulerClient<sacmrl_runtime::Channel>,
     ) -> Result<(), tonic::Status>| {
         let mut c = scheduler_client(saddr);
         f(&mut c)
