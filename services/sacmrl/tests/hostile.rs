@@ -173,7 +173,16 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
         &cfg,
         &saddr,
         &run,
-        &["--max-push-streams", "4", "--push-idle-timeout-ms", "1500"],
+        // A liveness window longer than the test, so the 1,024 fake heartbeats below stay
+        // registered however slowly a loaded machine sends them.
+        &[
+            "--max-push-streams",
+            "4",
+            "--push-idle-timeout-ms",
+            "1500",
+            "--worker-timeout-ms",
+            "600000",
+        ],
     );
     let (saddr, laddr) = (saddr.as_str(), laddr.as_str());
 
@@ -671,8 +680,10 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
     heartbeat("test".into(), "grpc").unwrap();
     rt.block_on(async {
         let mut set = tokio::task::JoinSet::new();
+        // One TLS channel for all of them (a handshake each would be 1,023 handshakes).
+        let client = learner_client(laddr);
         for i in 0..1023 {
-            let mut c = learner_client(laddr);
+            let mut c = client.clone();
             set.spawn(async move {
                 c.heartbeat(v1::WorkerHeartbeat {
                     worker_id: format!("fake-{i:04}-{}", "f".repeat(100)),

@@ -616,6 +616,15 @@ pub fn start_learner_with_args(
     let ready = dir.join("learner.ready");
     let _ = std::fs::remove_file(&ready);
     let mut args = learner_args(dir, config, scheduler, run_id, "127.0.0.1:0");
+    // A flag given in `extra` replaces the default of `learner_args` (clap takes each once).
+    for (i, flag) in extra.iter().enumerate() {
+        if flag.starts_with("--")
+            && i + 1 < extra.len()
+            && let Some(k) = args.iter().position(|a| a == flag)
+        {
+            args.drain(k..k + 2);
+        }
+    }
     args.extend(extra.iter().map(|s| s.to_string()));
     let mut p = spawn(dir, "learner", &args);
     let addr = wait_ready(dir, &ready, &mut p);
