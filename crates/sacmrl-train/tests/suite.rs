@@ -229,8 +229,9 @@ fn a_quick_suite_writes_parseable_json_and_markdown() {
 /// its training env and steers straight for its goal in empty sea (seeded sampling as in
 /// training; mean path-length ratio ≤ 1.05, every map reached): a policy that reacts to its
 /// situation rather than turning by habit. The single-task `policies/default` does not (1.10:
-/// it makes its trained starboard turn with no target in sight), and acting greedily the
-/// `sacmrl` policy gives 1.06 (`docs/results/policy-quality.md`).
+/// it makes its trained starboard turn with no target in sight); acting greedily the
+/// `sacmrl` policy gives 1.045 and leaves the area on 2 of the 24 maps
+/// (`docs/results/policy-quality.md`).
 #[test]
 fn the_shipped_sacmrl_policy_steers_straight_for_its_goal_in_empty_sea() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
