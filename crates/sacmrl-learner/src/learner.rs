@@ -1725,7 +1725,21 @@ mod cuda_tests {
         learner.update(&honest, 0.3).unwrap();
         clean.update(&honest, 0.3).unwrap();
         assert_eq!(learner.policy_version(), 2);
-        assert!(optimiser_state(&learner) == optimiser_state(&clean));
+        // Equal to float rounding: libtorch's thread count is process-wide, and a test running
+        // beside this one may change it between the two learners' updates, which reorders
+        // the reductions. A moment or weight the roll-back had missed would differ by far more.
+        let (a, b) = (optimiser_state(&learner), optimiser_state(&clean));
+        assert_eq!(a.len(), b.len());
+        for ((name, pa, ma, va), (nb, pb, mb, vb)) in a.iter().zip(&b) {
+            assert_eq!(name, nb);
+            for (x, y) in [(pa, pb), (ma, mb), (va, vb)] {
+                assert_eq!(x.len(), y.len(), "{name}");
+                for (u, w) in x.iter().zip(y) {
+                    let tol = 1e-5 * u.abs().max(w.abs()) + 1e-9;
+                    assert!((u - w).abs() <= tol, "{name}: {u} against {w}");
+                }
+            }
+        }
     }
 
     #[test]
