@@ -101,12 +101,15 @@ grpc_call() { # extra curl args...: the response headers of an empty GetStatus c
 if curl -sS -o /dev/null --http2-prior-knowledge "http://127.0.0.1:$SACMRL_LEARNER_PORT/" 2>/dev/null; then
   fail "the learner answered plaintext HTTP/2"
 fi
-grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" \
-  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus" | grep -qi 'grpc-status: *16' ||
-  fail "GetStatus without a token was not UNAUTHENTICATED"
-grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" -H "authorization: Bearer $(cat "$SACMRL_SECRETS_DIR/worker.token")" \
-  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus" | grep -qi 'grpc-status: *16' &&
-  fail "GetStatus with the worker token was refused"
+answer=$(grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" \
+  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus")
+grep -qi 'grpc-status: *16' <<<"$answer" ||
+  fail "GetStatus without a token was not UNAUTHENTICATED; the answer: $answer"
+answer=$(grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" -H "authorization: Bearer $(cat "$SACMRL_SECRETS_DIR/worker.token")" \
+  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus")
+if grep -qi 'grpc-status: *16' <<<"$answer"; then
+  fail "GetStatus with the worker token was refused; the answer: $answer"
+fi
 log "TLS on, no token: UNAUTHENTICATED; worker token: accepted"
 
 log "scaling rollout-worker 1 -> 3"
