@@ -20,7 +20,7 @@ pub const TRANSPORTS: [&str; 2] = ["shm", "grpc"];
 pub const LOSS_KINDS: [&str; 5] = ["policy", "value", "entropy", "sgmra", "gate"];
 /// Reasons the learner rejects an input for (label `reason` of `sacmrl_rejected_total`): the
 /// admission gate's and `sacmrl_proto::WireError::reason`'s. Others are counted as `other`.
-pub const REJECT_REASONS: [&str; 19] = [
+pub const REJECT_REASONS: [&str; 20] = [
     "missing",
     "shape",
     "inconsistent",
@@ -37,6 +37,7 @@ pub const REJECT_REASONS: [&str; 19] = [
     "not_lease_owner",
     "lease_mismatch",
     "duplicate_task",
+    "identity",
     "busy",
     "timeout",
     "other",

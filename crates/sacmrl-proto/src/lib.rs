@@ -57,6 +57,41 @@ pub mod v1 {
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/sacmrl_v1_descriptor.bin"));
 
+/// One RPC of the proto, as its descriptor states it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RpcMethod {
+    /// The gRPC path, `/sacmrl.v1.Learner/PushMetaRollout`.
+    pub path: String,
+    /// The service's short name, `Learner`.
+    pub service: String,
+    pub client_streaming: bool,
+    pub server_streaming: bool,
+}
+
+/// Every RPC of `sacmrl/v1/sacmrl.proto`, read from [`FILE_DESCRIPTOR_SET`] (the compiled
+/// proto, so a new RPC is in this list without anyone editing it): what the role table of the
+/// servers and the tests that enumerate RPCs check against.
+pub fn rpc_methods() -> Vec<RpcMethod> {
+    use prost::Message;
+    let set = prost_types::FileDescriptorSet::decode(FILE_DESCRIPTOR_SET)
+        .expect("the embedded descriptor set decodes");
+    let mut out = Vec::new();
+    for file in &set.file {
+        let package = file.package();
+        for service in &file.service {
+            for method in &service.method {
+                out.push(RpcMethod {
+                    path: format!("/{package}.{}/{}", service.name(), method.name()),
+                    service: service.name().to_string(),
+                    client_streaming: method.client_streaming(),
+                    server_streaming: method.server_streaming(),
+                });
+            }
+        }
+    }
+    out
+}
+
 /// The decode and encode limit every sacmrl gRPC server and client configures (tonic's
 /// default of 4 MiB is too small for a policy snapshot or a long meta-rollout).
 pub const MAX_MESSAGE_BYTES: usize = 16 * 1024 * 1024;

@@ -120,6 +120,32 @@ pub const DEFAULT_PUSH_IDLE_TIMEOUT_MS: u64 = 10_000;
 /// after it and is not counted.
 pub const DEFAULT_PUSH_STREAM_TIMEOUT_MS: u64 = 60_000;
 
+/// Default most `Act` calls the learner computes at once (`--max-concurrent-acts`; an
+/// external simulator's policy queries);
+/// a call beyond them is RESOURCE_EXHAUSTED at once (clients retry with backoff) instead of
+/// queueing unbounded work on the blocking thread pool. Each call is at most
+/// `MAX_ACT_SLOTS` slots, so this also bounds the memory Act can hold.
+pub const MAX_CONCURRENT_ACTS: usize = 64;
+
+/// HTTP/2 streams one client connection may have open at once on every sacmrl server
+/// (SETTINGS_MAX_CONCURRENT_STREAMS): a worker needs a few (its policy watch, a push, unary
+/// calls); tonic clients queue calls beyond it, other clients are refused by HTTP/2 itself.
+pub const MAX_STREAMS_PER_CONNECTION: u32 = 128;
+
+/// Largest HTTP/2 header list a server accepts, in bytes: a request's headers are a path,
+/// a content type and a bearer token; hyper's default is 16 MiB.
+pub const MAX_HEADER_LIST_BYTES: u32 = 16 * 1024;
+
+/// Streams a client may open and reset before the server answers them (the HTTP/2 rapid
+/// reset attack, CVE-2023-44487) before its connection is closed.
+pub const MAX_PENDING_RESET_STREAMS: usize = 64;
+
+/// A server pings an idle client connection this often and drops it when the ping goes
+/// unanswered for [`HTTP2_KEEPALIVE_TIMEOUT_S`]: connections of vanished peers do not pile up.
+pub const HTTP2_KEEPALIVE_INTERVAL_S: u64 = 30;
+/// See [`HTTP2_KEEPALIVE_INTERVAL_S`].
+pub const HTTP2_KEEPALIVE_TIMEOUT_S: u64 = 20;
+
 /// Task ids whose meta-rollout the learner remembers as admitted (a second push of one is
 /// ALREADY_EXISTS). Four times the scheduler's `CheckTask` memory of reported ids (65,536),
 /// so a task the scheduler still knows has not been forgotten here in an honest run; 2 MiB of

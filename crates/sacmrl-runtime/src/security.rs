@@ -22,6 +22,14 @@
 //! - **Plaintext** without tokens only when asked for (`--insecure`, `SACMRL_INSECURE=1`) and
 //!   only when the server listens on, or the client talks to, a loopback address; otherwise
 //!   the process refuses to start with a message that says so.
+//! - **Worker identities** (optional, `--worker-identities-file`): further worker tokens, each
+//!   bound to a name. A worker presenting the token of identity `alice` may use only the worker
+//!   ids `alice` and `alice/...` in Lease, Report, Abandon, pushes and heartbeats, and the
+//!   shared worker token may use none of them, so leases taken under an identity are out of
+//!   reach of every other token, whatever worker id it claims ([`check_worker_claim`];
+//!   PERMISSION_DENIED). Without identities a worker id is what a worker-token holder says it
+//!   is (ownership then guards against accidents and guessed task ids, not against a holder
+//!   of the shared token who knows another's id).
 //! - [`generate_secrets`] makes what a cluster needs (a self-signed CA, a server certificate it
 //!   signed for the given names, a worker token and an admin token) as files of mode 0600 in a
 //!   directory of mode 0700: `sacmrl train` does it per run, `sacmrl secrets generate` for
@@ -118,6 +126,26 @@ pub const SERVER_CERT_FILE: &str = "server.pem";
 pub const SERVER_KEY_FILE: &str = "server.key";
 pub const WORKER_TOKEN_FILE: &str = "worker.token";
 pub const ADMIN_TOKEN_FILE: &str = "admin.token";
+/// The identities file `sacmrl secrets generate --worker-identity NAME` writes (the servers'
+/// `--worker-identities-file`), beside one `worker-NAME.token` per identity.
+pub const WORKER_IDENTITIES_FILE: &str = "worker-identities";
+
+/// The longest identity name; names are ASCII letters, digits, `.`, `_` and `-`.
+pub const MAX_IDENTITY_BYTES: usize = 64;
+
+/// The file of the token of worker identity `name` ([`WORKER_IDENTITIES_FILE`]).
+pub fn identity_token_file(name: &str) -> String {
+    format!("worker-{name}.token")
+}
+
+/// Whether `name` may name a worker identity.
+pub fn valid_identity(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= MAX_IDENTITY_BYTES
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+}
 
 /// The names a generated server certificate is valid for by default: loopback, and the
 /// service names of docker compose and the Kubernetes manifests.
@@ -163,6 +191,12 @@ pub struct SecurityArgs {
     /// File with the admin token a server accepts (or SACMRL_ADMIN_TOKEN).
     #[arg(long, env = "SACMRL_ADMIN_TOKEN_FILE")]
     pub admin_token_file: Option<PathBuf>,
+    /// File of further worker tokens a server accepts, each bound to an identity: lines
+    /// `NAME TOKEN` (`#` comments). The token of `NAME` may use only the worker ids `NAME` and
+    /// `NAME/...`, and no other token may use those (`sacmrl secrets generate
+    /// --worker-identity NAME` writes it).
+    #[arg(long, env = "SACMRL_WORKER_IDENTITIES_FILE")]
+    pub worker_identities_file: Option<PathBuf>,
     /// Plaintext without tokens. Only for loopback addresses; refused otherwise.
     #[arg(long, env = "SACMRL_INSECURE")]
     pub insecure: bool,
@@ -183,6 +217,7 @@ impl SecurityArgs {
             })),
             worker_token_file: Some(dir.join(WORKER_TOKEN_FILE)),
             admin_token_file: Some(dir.join(ADMIN_TOKEN_FILE)),
+            worker_identities_file: None,
             insecure: false,
         }
     }
@@ -197,6 +232,7 @@ impl SecurityArgs {
         "SACMRL_TOKEN_FILE",
         "SACMRL_WORKER_TOKEN_FILE",
         "SACMRL_ADMIN_TOKEN_FILE",
+        "SACMRL_WORKER_IDENTITIES_FILE",
         "SACMRL_INSECURE",
         ENV_TOKEN,
         ENV_WORKER_TOKEN,
@@ -216,6 +252,10 @@ impl SecurityArgs {
             ("SACMRL_TOKEN_FILE", p(&self.token_file)),
             ("SACMRL_WORKER_TOKEN_FILE", p(&self.worker_token_file)),
             ("SACMRL_ADMIN_TOKEN_FILE", p(&self.admin_token_file)),
+            (
+                "SACMRL_WORKER_IDENTITIES_FILE",
+                p(&self.worker_identities_file),
+            ),
             ("SACMRL_INSECURE", Some(self.insecure.to_string())),
         ]
         .into_iter()
@@ -272,12 +312,23 @@ impl SecurityArgs {
         if bool::from(digest(&worker).as_slice().ct_eq(digest(&admin).as_slice())) {
             bail!("the worker token and the admin token are the same; they must differ");
         }
+        let identities = match non_empty(&self.worker_identities_file) {
+            Some(f) => read_identities(f)?,
+            None => Vec::new(),
+        };
+        let tokens = Tokens::new(&worker, &admin).with_identities(&identities)?;
+        if !identities.is_empty() {
+            tracing::info!(
+                identities = identities.len(),
+                "{role}: worker identities: each named token keeps its own worker ids"
+            );
+        }
         Ok(ServerSecurity {
             tls: Some(
                 tonic::transport::ServerTlsConfig::new()
                     .identity(tonic::transport::Identity::from_pem(cert_pem, key_pem)),
             ),
-            tokens: Some(Arc::new(Tokens::new(&worker, &admin))),
+            tokens: Some(Arc::new(tokens)),
         })
     }
 
@@ -341,6 +392,25 @@ fn load_token(file: Option<&Path>, env: &str, what: &str) -> anyhow::Result<Opti
     Ok(Some(token))
 }
 
+/// The `NAME TOKEN` lines of a worker identities file.
+fn read_identities(file: &Path) -> anyhow::Result<Vec<(String, String)>> {
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("reading the worker identities file {}", file.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut parts = line.split_whitespace();
+        let (Some(name), Some(token), None) = (parts.next(), parts.next(), parts.next()) else {
+            bail!("{} line {}: expected `NAME TOKEN`", file.display(), i + 1);
+        };
+        out.push((name.to_string(), token.to_string()));
+    }
+    Ok(out)
+}
+
 /// The host part of an address ("host:port", "[::1]:port" or a URI).
 pub fn host_of(addr: &str) -> String {
     let rest = addr.split_once("://").map_or(addr, |(_, r)| r);
@@ -381,6 +451,47 @@ fn digest(token: &str) -> [u8; 32] {
 pub struct Tokens {
     worker: [u8; 32],
     admin: [u8; 32],
+    /// Worker tokens bound to identities: (name, digest).
+    named: Vec<(Arc<str>, [u8; 32])>,
+    /// The identity names, which only their own tokens may use as worker ids.
+    reserved: Arc<[Arc<str>]>,
+}
+
+/// Who made a request, as the auth layer found it; in the request's extensions for the
+/// services ([`check_worker_claim`]).
+#[derive(Debug, Clone)]
+pub struct Caller {
+    pub role: Role,
+    /// The identity of a named worker token; `None` for the shared worker token and admin.
+    pub identity: Option<Arc<str>>,
+    reserved: Arc<[Arc<str>]>,
+}
+
+fn claims(id: &str, name: &str) -> bool {
+    id.strip_prefix(name)
+        .is_some_and(|rest| rest.is_empty() || rest.starts_with('/'))
+}
+
+/// Whether the caller may act as `worker_id` (Lease, Report, Abandon, a push, a heartbeat):
+/// the token of identity `n` only as `n` or `n/...`, the shared worker token as anything but
+/// those of an identity; admin and an unauthenticated server (`--insecure`) as anyone.
+pub fn check_worker_claim(caller: Option<&Caller>, worker_id: &str) -> Result<(), Status> {
+    let Some(caller) = caller else { return Ok(()) };
+    if caller.role == Role::Admin {
+        return Ok(());
+    }
+    match &caller.identity {
+        Some(name) if !claims(worker_id, name) => Err(Status::permission_denied(format!(
+            "the token of worker identity `{name}` may use only the worker ids `{name}` and              `{name}/...`"
+        ))),
+        Some(_) => Ok(()),
+        None => match caller.reserved.iter().find(|r| claims(worker_id, r)) {
+            Some(r) => Err(Status::permission_denied(format!(
+                "worker ids `{r}` and `{r}/...` belong to a worker identity: only its token                  may use them"
+            ))),
+            None => Ok(()),
+        },
+    }
 }
 
 impl std::fmt::Debug for Tokens {
@@ -394,26 +505,82 @@ impl Tokens {
         Self {
             worker: digest(worker),
             admin: digest(admin),
+            named: Vec::new(),
+            reserved: Arc::from(Vec::new()),
         }
     }
 
-    /// The role `token` grants, or `None`. Both digests are always compared, in constant time.
+    /// These tokens and the worker identities `(name, token)`: names valid
+    /// ([`valid_identity`]) and distinct, every token at least 16 printable characters and
+    /// different from all others.
+    pub fn with_identities(mut self, identities: &[(String, String)]) -> anyhow::Result<Self> {
+        let mut digests = vec![self.worker, self.admin];
+        for (name, token) in identities {
+            if !valid_identity(name) {
+                bail!(
+                    "worker identity `{}`: 1 to {MAX_IDENTITY_BYTES} ASCII letters, digits,                      `.`, `_` or `-`",
+                    sacmrl_proto::limits::for_log(name)
+                );
+            }
+            if self.named.iter().any(|(n, _)| &**n == name) {
+                bail!("worker identity `{name}` is named twice");
+            }
+            if token.len() < 16 || !token.bytes().all(|b| b.is_ascii_graphic()) {
+                bail!(
+                    "the token of worker identity `{name}`: at least 16 printable ASCII                      characters"
+                );
+            }
+            let d = digest(token);
+            if digests.contains(&d) {
+                bail!("the token of worker identity `{name}` is another token's too");
+            }
+            digests.push(d);
+            self.named.push((Arc::from(name.as_str()), d));
+        }
+        self.reserved = self.named.iter().map(|(n, _)| n.clone()).collect();
+        Ok(self)
+    }
+
+    /// The role `token` grants, or `None`. Every digest is compared, in constant time.
     pub fn role_of(&self, token: &str) -> Option<Role> {
+        self.identify(token).map(|c| c.role)
+    }
+
+    /// The caller `token` makes, or `None`. Every digest (shared, admin, each identity's) is
+    /// compared, in constant time, whichever matches.
+    pub fn identify(&self, token: &str) -> Option<Caller> {
         let d = digest(token);
         let is_worker = bool::from(d.as_slice().ct_eq(self.worker.as_slice()));
         let is_admin = bool::from(d.as_slice().ct_eq(self.admin.as_slice()));
-        match (is_admin, is_worker) {
-            (true, _) => Some(Role::Admin),
-            (false, true) => Some(Role::Worker),
-            (false, false) => None,
+        let mut named = None;
+        for (name, nd) in &self.named {
+            if bool::from(d.as_slice().ct_eq(nd.as_slice())) {
+                named = Some(name.clone());
+            }
+        }
+        let caller = |role, identity| Caller {
+            role,
+            identity,
+            reserved: self.reserved.clone(),
+        };
+        match (is_admin, is_worker, named) {
+            (true, _, _) => Some(caller(Role::Admin, None)),
+            (false, true, _) => Some(caller(Role::Worker, None)),
+            (false, false, Some(name)) => Some(caller(Role::Worker, Some(name))),
+            (false, false, None) => None,
         }
     }
 
-    /// Whether a request to `path` with these `authorization` header bytes may go on.
-    pub fn check(&self, path: &str, authorization: Option<&[u8]>) -> Result<(), Status> {
+    /// Whether a request to `path` with these `authorization` header bytes may go on; the
+    /// caller when the path needs a token.
+    pub fn check(
+        &self,
+        path: &str,
+        authorization: Option<&[u8]>,
+    ) -> Result<Option<Caller>, Status> {
         let access = access_of(path);
         if access == Access::Open {
-            return Ok(());
+            return Ok(None);
         }
         let token = authorization
             .and_then(|h| std::str::from_utf8(h).ok())
@@ -424,9 +591,9 @@ impl Tokens {
             .ok_or_else(|| {
                 Status::unauthenticated("missing bearer token (authorization: Bearer <token>)")
             })?;
-        match self.role_of(token) {
+        match self.identify(token) {
             None => Err(Status::unauthenticated("invalid bearer token")),
-            Some(role) if role.may(access) => Ok(()),
+            Some(caller) if caller.role.may(access) => Ok(Some(caller)),
             Some(_) => Err(Status::permission_denied(format!(
                 "{path} needs the admin token"
             ))),
@@ -447,9 +614,20 @@ pub type SecureServer =
 
 impl ServerSecurity {
     /// A tonic server builder with the TLS identity and the token check in front of every
-    /// service added to it.
+    /// service added to it, and the HTTP/2 limits of `sacmrl_proto::limits` (streams per
+    /// connection, header list size, pending resets, keep-alive).
     pub fn server(&self) -> anyhow::Result<SecureServer> {
-        let builder = tonic::transport::Server::builder();
+        use sacmrl_proto::limits;
+        let builder = tonic::transport::Server::builder()
+            .max_concurrent_streams(limits::MAX_STREAMS_PER_CONNECTION)
+            .http2_max_header_list_size(limits::MAX_HEADER_LIST_BYTES)
+            .http2_max_pending_accept_reset_streams(Some(limits::MAX_PENDING_RESET_STREAMS))
+            .http2_keepalive_interval(Some(std::time::Duration::from_secs(
+                limits::HTTP2_KEEPALIVE_INTERVAL_S,
+            )))
+            .http2_keepalive_timeout(Some(std::time::Duration::from_secs(
+                limits::HTTP2_KEEPALIVE_TIMEOUT_S,
+            )));
         let builder = match &self.tls {
             Some(tls) => builder
                 .tls_config(tls.clone())
@@ -511,14 +689,20 @@ where
         self.inner.poll_ready(cx)
     }
 
-    fn call(&mut self, req: http::Request<ReqBody>) -> Self::Future {
+    fn call(&mut self, mut req: http::Request<ReqBody>) -> Self::Future {
         if let Some(tokens) = &self.tokens {
             let auth = req
                 .headers()
                 .get(http::header::AUTHORIZATION)
                 .map(|v| v.as_bytes());
-            if let Err(status) = tokens.check(req.uri().path(), auth) {
-                return Box::pin(async move { Ok(status.into_http::<ResBody>()) });
+            match tokens.check(req.uri().path(), auth) {
+                Err(status) => {
+                    return Box::pin(async move { Ok(status.into_http::<ResBody>()) });
+                }
+                Ok(Some(caller)) => {
+                    req.extensions_mut().insert(caller);
+                }
+                Ok(None) => {}
             }
         }
         // The service that was polled ready serves this call; a fresh clone takes its place.
@@ -647,6 +831,37 @@ impl SecretFiles {
 }
 
 /// A fresh random token: 32 bytes from the operating system's generator, as 64 hex digits.
+/// Writes a token per worker identity in `names` (`worker-NAME.token`, what that worker
+/// presents) and the servers' [`WORKER_IDENTITIES_FILE`] with all of them, into `dir` (mode
+/// 0600); the file names written.
+pub fn generate_identities(dir: &Path, names: &[String]) -> anyhow::Result<Vec<String>> {
+    let mut lines = String::from(
+        "# Worker identities: NAME TOKEN. The token of NAME may use only the worker ids NAME and\n\
+         # NAME/...; no other token may use them. For the servers' --worker-identities-file.\n",
+    );
+    let mut files = Vec::new();
+    for (i, name) in names.iter().enumerate() {
+        if !valid_identity(name) {
+            bail!(
+                "worker identity `{}`: 1 to {MAX_IDENTITY_BYTES} ASCII letters, digits, `.`, `_` \
+                 or `-`",
+                sacmrl_proto::limits::for_log(name)
+            );
+        }
+        if names[..i].contains(name) {
+            bail!("worker identity `{name}` is named twice");
+        }
+        let token = new_token()?;
+        let file = identity_token_file(name);
+        write_private(&dir.join(&file), token.as_bytes())?;
+        lines.push_str(&format!("{name} {token}\n"));
+        files.push(file);
+    }
+    write_private(&dir.join(WORKER_IDENTITIES_FILE), lines.as_bytes())?;
+    files.push(WORKER_IDENTITIES_FILE.to_string());
+    Ok(files)
+}
+
 pub fn new_token() -> anyhow::Result<String> {
     let mut bytes = [0u8; 32];
     os_random(&mut bytes)?;
@@ -722,32 +937,12 @@ pub fn generate_secrets(dir: &Path, server_names: &[String]) -> anyhow::Result<S
 mod tests {
     use super::*;
 
-    /// The `rpc` methods of a proto file, as full method paths.
-    fn rpc_paths(proto: &str) -> Vec<String> {
-        let mut package = String::new();
-        let mut service = String::new();
-        let mut out = Vec::new();
-        for line in proto.lines() {
-            let line = line.split("//").next().unwrap_or("").trim();
-            if let Some(p) = line.strip_prefix("package ") {
-                package = p.trim_end_matches(';').trim().to_string();
-            } else if let Some(s) = line.strip_prefix("service ") {
-                service = s.trim_end_matches('{').trim().to_string();
-            } else if let Some(r) = line.strip_prefix("rpc ") {
-                let name = r.split('(').next().unwrap_or("").trim();
-                out.push(format!("/{package}.{service}/{name}"));
-            }
-        }
-        out
-    }
-
     #[test]
     fn every_rpc_of_the_proto_has_a_role() {
-        let proto = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../proto/sacmrl/v1/sacmrl.proto"),
-        )
-        .unwrap();
-        let rpcs = rpc_paths(&proto);
+        let rpcs: Vec<String> = sacmrl_proto::rpc_methods()
+            .into_iter()
+            .map(|m| m.path)
+            .collect();
         assert_eq!(rpcs.len(), 14, "{rpcs:?}");
         for rpc in &rpcs {
             assert!(
@@ -767,7 +962,11 @@ mod tests {
     #[test]
     fn roles_and_refusals() {
         let t = Tokens::new("worker-token-0123456789", "admin-token-0123456789");
-        let ok = |p: &str, h: &str| t.check(p, Some(h.as_bytes())).map_err(|s| s.code());
+        let ok = |p: &str, h: &str| {
+            t.check(p, Some(h.as_bytes()))
+                .map(|_| ())
+                .map_err(|s| s.code())
+        };
         assert_eq!(t.role_of("worker-token-0123456789"), Some(Role::Worker));
         assert_eq!(t.role_of("admin-token-0123456789"), Some(Role::Admin));
         assert_eq!(t.role_of("admin-token-012345678"), None);
@@ -786,7 +985,7 @@ mod tests {
             Err(tonic::Code::Unauthenticated)
         );
         assert_eq!(
-            t.check(lease, None).map_err(|s| s.code()),
+            t.check(lease, None).map(|_| ()).map_err(|s| s.code()),
             Err(tonic::Code::Unauthenticated)
         );
         assert!(t.check("/grpc.health.v1.Health/Check", None).is_ok());
@@ -796,6 +995,79 @@ mod tests {
             ok("/x.Y/Z", "Bearer worker-token-0123456789"),
             Err(tonic::Code::PermissionDenied)
         );
+    }
+
+    #[test]
+    fn identity_tokens_keep_their_worker_ids() {
+        let named = |n: &str, t: &str| (n.to_string(), t.to_string());
+        let t = Tokens::new("worker-token-0123456789", "admin-token-0123456789")
+            .with_identities(&[
+                named("alice", "alice-token-0123456789"),
+                named("bob", "bob-token-0123456789"),
+            ])
+            .unwrap();
+        let lease = "/sacmrl.v1.Scheduler/Lease";
+        let caller = |token: &str| {
+            t.check(lease, Some(format!("Bearer {token}").as_bytes()))
+                .unwrap()
+                .unwrap()
+        };
+        let alice = caller("alice-token-0123456789");
+        assert_eq!(alice.role, Role::Worker);
+        assert_eq!(alice.identity.as_deref(), Some("alice"));
+        let shared = caller("worker-token-0123456789");
+        let admin = caller("admin-token-0123456789");
+        let code = |c: &Caller, id: &str| check_worker_claim(Some(c), id).map_err(|s| s.code());
+        let denied = Err(tonic::Code::PermissionDenied);
+        assert_eq!(code(&alice, "alice"), Ok(()));
+        assert_eq!(code(&alice, "alice/host-1"), Ok(()));
+        assert_eq!(code(&alice, "alicex"), denied);
+        assert_eq!(code(&alice, "bob/host-1"), denied);
+        assert_eq!(code(&alice, "host-1"), denied);
+        assert_eq!(code(&shared, "host-1"), Ok(()));
+        assert_eq!(code(&shared, "alice/host-1"), denied);
+        assert_eq!(code(&shared, "bob"), denied);
+        assert_eq!(code(&shared, "bobby"), Ok(()));
+        assert_eq!(code(&admin, "alice/host-1"), Ok(()));
+        assert!(check_worker_claim(None, "alice/host-1").is_ok());
+        // The identity's token is not admin, and a wrong one is no one.
+        assert_eq!(
+            t.check(
+                "/sacmrl.v1.Control/Scale",
+                Some(b"Bearer alice-token-0123456789")
+            )
+            .map(|_| ())
+            .map_err(|s| s.code()),
+            denied
+        );
+        assert!(t.identify("alice-token-012345678").is_none());
+        // Bad identity files are refused.
+        let base = || Tokens::new("worker-token-0123456789", "admin-token-0123456789");
+        for bad in [
+            vec![named("a b", "alice-token-0123456789")],
+            vec![named("alice/x", "alice-token-0123456789")],
+            vec![named("alice", "short")],
+            vec![named("alice", "worker-token-0123456789")],
+            vec![
+                named("alice", "alice-token-0123456789"),
+                named("alice", "alice-token-9876543210"),
+            ],
+            vec![
+                named("alice", "alice-token-0123456789"),
+                named("bob", "alice-token-0123456789"),
+            ],
+        ] {
+            assert!(base().with_identities(&bad).is_err(), "{bad:?}");
+        }
+        let d = tempfile::tempdir().unwrap();
+        let f = d.path().join("ids");
+        std::fs::write(&f, "# comment\n\nalice alice-token-0123456789\n").unwrap();
+        assert_eq!(
+            read_identities(&f).unwrap(),
+            vec![named("alice", "alice-token-0123456789")]
+        );
+        std::fs::write(&f, "alice\n").unwrap();
+        assert!(read_identities(&f).is_err());
     }
 
     #[test]

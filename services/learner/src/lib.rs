@@ -94,6 +94,9 @@ pub struct LearnerCli {
     /// Most PushTrajectories streams read at once (more: RESOURCE_EXHAUSTED, retried).
     #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_MAX_PUSH_STREAMS)]
     pub max_push_streams: usize,
+    /// Most Act calls computed at once (more: RESOURCE_EXHAUSTED, retried).
+    #[arg(long, default_value_t = sacmrl_proto::limits::MAX_CONCURRENT_ACTS)]
+    pub max_concurrent_acts: usize,
     /// A push stream with no message for this long is cancelled (DEADLINE_EXCEEDED).
     #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_PUSH_IDLE_TIMEOUT_MS)]
     pub push_idle_timeout_ms: u64,
@@ -374,9 +377,12 @@ async fn serve(
         sacmrl_runtime::write_ready_file_with_metrics(path, "learner", addr, metrics_addr)?;
     }
     tracing::info!(%addr, run_id = %cli.run_id, shm = cli.shm, "learner listening");
-    let api = LearnerServer::new(service::LearnerService { shared })
-        .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
+    let api = LearnerServer::new(service::LearnerService::new(
+        shared,
+        cli.max_concurrent_acts,
+    ))
+    .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
+    .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);
     security
         .server()?
         .add_service(health)

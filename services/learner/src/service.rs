@@ -13,6 +13,7 @@ use sacmrl_infer::{StepInputs, StepOutputs, greedy_action, sample_action};
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::learner_server::Learner as LearnerApi;
 use sacmrl_proto::v1::trajectory_message::Kind;
+use sacmrl_runtime::security::{Caller, check_worker_claim};
 
 use crate::state::{Shared, Transport};
 
@@ -24,6 +25,21 @@ pub const MAX_ACT_SLOTS: usize = 8192;
 #[derive(Debug, Clone)]
 pub struct LearnerService {
     pub shared: Arc<Shared>,
+    /// Permits of the `Act` calls computing now (`--max-concurrent-acts`).
+    pub act_permits: Arc<tokio::sync::Semaphore>,
+    max_acts: usize,
+}
+
+impl LearnerService {
+    /// The service of `shared`, computing at most `max_acts` Act calls at once.
+    pub fn new(shared: Arc<Shared>, max_acts: usize) -> Self {
+        let max_acts = max_acts.max(1);
+        Self {
+            shared,
+            act_permits: Arc::new(tokio::sync::Semaphore::new(max_acts)),
+            max_acts,
+        }
+    }
 }
 
 type SnapshotStream = Pin<Box<dyn Stream<Item = Result<v1::PolicySnapshot, Status>> + Send>>;
@@ -44,6 +60,7 @@ impl LearnerApi for LearnerService {
                 shared.settings.max_push_streams
             )));
         };
+        let caller = request.extensions().get::<Caller>().cloned();
         let mut stream = request.into_inner();
         let mut header: Option<v1::MetaRolloutHeader> = None;
         let mut chunks = Vec::new();
@@ -92,6 +109,10 @@ impl LearnerApi for LearnerService {
                             "n_chunks {} is over the limit of {}",
                             h.n_chunks, shared.settings.expect.max_chunks
                         )));
+                    }
+                    if let Err(status) = check_worker_claim(caller.as_ref(), &h.worker_id) {
+                        shared.count_rejected("identity");
+                        return Err(status);
                     }
                     header = Some(h);
                 }
@@ -142,10 +163,12 @@ impl LearnerApi for LearnerService {
         &self,
         request: Request<v1::WatchPolicyRequest>,
     ) -> Result<Response<Self::WatchPolicyStream>, Status> {
+        let caller = request.extensions().get::<Caller>().cloned();
         let req = request.into_inner();
         if !req.worker_id.is_empty() {
             sacmrl_proto::limits::check_worker_id(&req.worker_id)
                 .map_err(|e| Status::invalid_argument(e.to_string()))?;
+            check_worker_claim(caller.as_ref(), &req.worker_id)?;
         }
         let after = req.after_version;
         let mut rx = self.shared.policy_tx.subscribe();
@@ -190,10 +213,20 @@ impl LearnerApi for LearnerService {
     ) -> Result<Response<v1::ActReply>, Status> {
         let req = request.into_inner();
         let shared = self.shared.clone();
-        tokio::task::spawn_blocking(move || act(&shared, req))
-            .await
-            .map_err(|e| Status::internal(e.to_string()))?
-            .map(Response::new)
+        let Ok(permit) = self.act_permits.clone().try_acquire_owned() else {
+            shared.count_rejected("busy");
+            return Err(Status::resource_exhausted(format!(
+                "{} Act calls are computing already (the limit); retry with backoff",
+                self.max_acts
+            )));
+        };
+        tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            act(&shared, req)
+        })
+        .await
+        .map_err(|e| Status::internal(e.to_string()))?
+        .map(Response::new)
     }
 
     async fn get_status(
@@ -207,9 +240,11 @@ impl LearnerApi for LearnerService {
         &self,
         request: Request<v1::WorkerHeartbeat>,
     ) -> Result<Response<v1::HeartbeatReply>, Status> {
+        let caller = request.extensions().get::<Caller>().cloned();
         let hb = request.into_inner();
         sacmrl_proto::limits::check_worker_id(&hb.worker_id)
             .map_err(|e| Status::invalid_argument(e.to_string()))?;
+        check_worker_claim(caller.as_ref(), &hb.worker_id)?;
         if !sacmrl_proto::limits::TRANSPORTS.contains(&hb.transport.as_str()) {
             return Err(Status::invalid_argument(format!(
                 "transport `{}` is not one of {:?}",

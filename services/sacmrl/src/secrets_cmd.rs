@@ -28,6 +28,12 @@ pub struct GenerateArgs {
     /// for docker compose, whose secrets are the host's files as they are. Needs root.
     #[arg(long)]
     pub owner: Option<String>,
+    /// A worker identity to make a token for (`worker-NAME.token`), all of them listed in
+    /// `worker-identities` for the servers' `--worker-identities-file`: the token of NAME may
+    /// use only the worker ids NAME and NAME/... (give the worker `--worker-id NAME/...`), and
+    /// no other token may use them. Repeat for more.
+    #[arg(long = "worker-identity", value_name = "NAME")]
+    pub worker_identities: Vec<String>,
     /// Replace the secrets a directory already holds.
     #[arg(long)]
     pub force: bool,
@@ -65,9 +71,26 @@ fn generate(args: GenerateArgs) -> Result<()> {
             names.push(n.clone());
         }
     }
+    if let Some(bad) = args
+        .worker_identities
+        .iter()
+        .find(|n| !sec::valid_identity(n))
+    {
+        bail!(
+            "--worker-identity `{bad}`: 1 to {} ASCII letters, digits, `.`, `_` or `-`",
+            sec::MAX_IDENTITY_BYTES
+        );
+    }
     sec::generate_secrets(&args.out, &names)?;
+    let mut files: Vec<String> = files.iter().map(|f| f.to_string()).collect();
+    if !args.worker_identities.is_empty() {
+        files.extend(sec::generate_identities(
+            &args.out,
+            &args.worker_identities,
+        )?);
+    }
     if let Some((uid, gid)) = owner {
-        for f in files {
+        for f in &files {
             let p = args.out.join(f);
             std::os::unix::fs::chown(&p, Some(uid), Some(gid))
                 .with_context(|| format!("giving {} to {uid}:{gid}", p.display()))?;
@@ -83,6 +106,14 @@ fn generate(args: GenerateArgs) -> Result<()> {
         "remote workers need ca.pem and worker.token (--tls-ca, --token-file); keep server.key \
          and admin.token on the servers and with the operators"
     );
+    if !args.worker_identities.is_empty() {
+        println!(
+            "worker identities: give the servers --worker-identities-file {}/{}; the worker of \
+             identity NAME gets worker-NAME.token and --worker-id NAME/<anything>",
+            args.out.display(),
+            sec::WORKER_IDENTITIES_FILE
+        );
+    }
     Ok(())
 }
 

@@ -15,25 +15,13 @@ use sacmrl_runtime::security::{Access, ClientSecurity, access_of};
 
 const T: Duration = Duration::from_secs(180);
 
-/// Every RPC of the proto as (full method path, service name), read from the file itself, so
+/// Every RPC of the proto as (full method path, service name), from the compiled proto, so
 /// that an RPC added there is called here (and needs an entry in the role table).
 fn proto_rpcs() -> Vec<(String, String)> {
-    let text = std::fs::read_to_string(repo_root().join("proto/sacmrl/v1/sacmrl.proto")).unwrap();
-    let mut package = String::new();
-    let mut service = String::new();
-    let mut out = Vec::new();
-    for line in text.lines() {
-        let line = line.split("//").next().unwrap_or("").trim();
-        if let Some(p) = line.strip_prefix("package ") {
-            package = p.trim_end_matches(';').trim().to_string();
-        } else if let Some(s) = line.strip_prefix("service ") {
-            service = s.trim_end_matches('{').trim().to_string();
-        } else if let Some(r) = line.strip_prefix("rpc ") {
-            let name = r.split('(').next().unwrap().trim();
-            out.push((format!("/{package}.{service}/{name}"), service.clone()));
-        }
-    }
-    out
+    sacmrl_proto::rpc_methods()
+        .into_iter()
+        .map(|m| (m.path, m.service))
+        .collect()
 }
 
 /// Calls `path` on `addr` with an empty request message (a stream of none for streaming
@@ -344,4 +332,126 @@ fn servers_refuse_to_start_without_tls_or_insecure_off_loopback() {
         "0.0.0.0:0",
     ]);
     assert!(e.contains("loopback"), "{e}");
+}
+
+#[test]
+fn worker_identities_bind_worker_ids_to_their_tokens() {
+    use sacmrl_proto::v1;
+    use sacmrl_runtime::security::{self as sec, Role};
+    use tonic::Code;
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let names = ["alice".to_string(), "bob".to_string()];
+    sec::generate_identities(d, &names).unwrap();
+    let ids = d.join(sec::WORKER_IDENTITIES_FILE).display().to_string();
+    let cfg = fixture("cluster.toml");
+    let run = unique_run_id("identities");
+    let extra = ["--worker-identities-file", ids.as_str()];
+    let (_s, saddr) = start_scheduler_with_args(d, &cfg, 600_000, &run, &extra);
+    let (_l, laddr) = start_learner_with_args(d, &cfg, &saddr, &run, &extra);
+    let rt = rt();
+    let _enter = rt.enter();
+    let ca = std::fs::read(secrets().join(sec::CA_CERT_FILE)).unwrap();
+    let security = |name: &str| {
+        let token = std::fs::read_to_string(d.join(sec::identity_token_file(name))).unwrap();
+        ClientSecurity::new(Some(ca.clone()), None, Some(token.trim())).unwrap()
+    };
+    let (alice, bob, shared) = (
+        security("alice"),
+        security("bob"),
+        client_security(Role::Worker),
+    );
+    let sched =
+        |s: &ClientSecurity| v1::scheduler_client::SchedulerClient::new(channel_with(&saddr, s));
+    let learn =
+        |s: &ClientSecurity| v1::learner_client::LearnerClient::new(channel_with(&laddr, s));
+    let lease = |s: &ClientSecurity, id: &str| {
+        rt.block_on(sched(s).lease(v1::LeaseRequest {
+            worker_id: id.into(),
+            max_tasks: 1,
+        }))
+        .map(|r| r.into_inner().tasks)
+    };
+    let code = |r: Result<Vec<v1::Task>, tonic::Status>| r.map(|_| ()).map_err(|s| s.code());
+    let denied = Err(Code::PermissionDenied);
+
+    // Each token leases only under its own ids; the shared token under none of them.
+    let mine = lease(&alice, "alice/host-1").unwrap();
+    assert_eq!(mine.len(), 1);
+    let task = mine[0].task_id;
+    assert_eq!(code(lease(&alice, "alice")), Ok(()));
+    assert_eq!(code(lease(&alice, "bob/host-1")), denied);
+    assert_eq!(code(lease(&alice, "host-1")), denied);
+    assert_eq!(code(lease(&shared, "alice/host-1")), denied);
+    assert_eq!(code(lease(&shared, "alice")), denied);
+    assert_eq!(code(lease(&shared, "host-9")), Ok(()));
+    let outstanding = scheduler_state(&rt, &saddr).unwrap().outstanding;
+
+    // Another token cannot touch alice's lease, whichever id it claims.
+    let report = |s: &ClientSecurity, id: &str| {
+        rt.block_on(sched(s).report(v1::ReportRequest {
+            task_id: task,
+            meta_return: 0.0,
+            worker_id: id.into(),
+            policy_version: 0,
+            episodes: vec![],
+        }))
+        .map(|_| ())
+        .map_err(|s| s.code())
+    };
+    let abandon = |s: &ClientSecurity, id: &str| {
+        rt.block_on(sched(s).abandon(v1::AbandonRequest {
+            task_ids: vec![task],
+            worker_id: id.into(),
+        }))
+        .map(|r| r.into_inner().released)
+        .map_err(|s| s.code())
+    };
+    assert_eq!(report(&bob, "alice/host-1"), denied);
+    assert_eq!(report(&shared, "alice/host-1"), denied);
+    assert_eq!(report(&bob, "bob/host-1"), Err(Code::FailedPrecondition));
+    assert_eq!(abandon(&bob, "alice/host-1"), Err(Code::PermissionDenied));
+    assert_eq!(abandon(&bob, "bob/host-1"), Ok(0));
+    assert_eq!(
+        abandon(&shared, "alice/host-1"),
+        Err(Code::PermissionDenied)
+    );
+    assert_eq!(
+        scheduler_state(&rt, &saddr).unwrap().outstanding,
+        outstanding,
+        "alice's lease is still out"
+    );
+
+    // The learner: a push or a heartbeat under alice's ids from another token is refused
+    // before anything is read past the header.
+    let header = v1::TrajectoryMessage {
+        kind: Some(v1::trajectory_message::Kind::Header(
+            v1::MetaRolloutHeader {
+                task_id: task,
+                n_chunks: 1,
+                worker_id: "alice/host-1".into(),
+                ..Default::default()
+            },
+        )),
+    };
+    let pushed = rt.block_on(learn(&bob).push_trajectories(tokio_stream::iter(vec![header])));
+    assert_eq!(pushed.unwrap_err().code(), Code::PermissionDenied);
+    let heartbeat = |s: &ClientSecurity, id: &str| {
+        rt.block_on(learn(s).heartbeat(v1::WorkerHeartbeat {
+            worker_id: id.into(),
+            transport: "grpc".into(),
+            ..Default::default()
+        }))
+        .map(|_| ())
+        .map_err(|s| s.code())
+    };
+    assert_eq!(heartbeat(&shared, "alice/host-1"), denied);
+    assert_eq!(heartbeat(&bob, "alice/host-1"), denied);
+    assert_eq!(heartbeat(&alice, "alice/host-1"), Ok(()));
+    let st = status(&rt, &laddr).unwrap();
+    assert_eq!(rejected(&st, "identity"), 1, "{:?}", st.rejected);
+
+    // Alice herself: her lease is hers to give back.
+    assert_eq!(abandon(&alice, "alice/host-1"), Ok(1));
 }

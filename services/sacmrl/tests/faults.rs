@@ -517,3 +517,124 @@ fn a_full_disk_does_not_fail_applied_reports_and_the_rounds_survive_a_kill() {
     });
     assert_eq!(scheduler_state(&rt, &listen).unwrap().round, reached);
 }
+
+/// The sum of a metric's samples on a `/metrics` page, or None.
+fn scraped(metrics_addr: &str, name: &str) -> Option<f64> {
+    let mut resp = ureq::get(format!("http://{metrics_addr}/metrics"))
+        .call()
+        .ok()?;
+    let text = resp.body_mut().read_to_string().ok()?;
+    let values: Vec<f64> = text
+        .lines()
+        .filter(|l| l.split(['{', ' ']).next() == Some(name))
+        .filter_map(|l| l.rsplit(' ').next()?.parse().ok())
+        .collect();
+    (!values.is_empty()).then(|| values.iter().sum())
+}
+
+#[test]
+fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_kill() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The learner's run directory is a 16 MiB tmpfs of its own (a checkpoint is ~100 KB).
+    let run_dir = d.join("run");
+    if !mount_tmpfs(&run_dir, "16m") {
+        eprintln!("SKIPPED: cannot mount a tmpfs here (needs root)");
+        return;
+    }
+    let _unmount = Unmount(run_dir.clone());
+    let cfg = small_config(d);
+    let run = unique_run_id("learnerdisk");
+    let rt = rt();
+    let _enter = rt.enter();
+    let (_s, saddr) = start_scheduler(d, &cfg, 600_000, &run);
+    let listen = format!("127.0.0.1:{}", free_port());
+    let metrics = format!("127.0.0.1:{}", free_port());
+    let args = ["--listen", &listen, "--metrics-listen", &metrics];
+    let (mut learner, laddr) = start_learner_with_args(d, &cfg, &saddr, &run, &args);
+    let _worker = start_worker(d, &saddr, &laddr, "grpc", "w1");
+    wait_for(
+        "a checkpoint of an update",
+        Duration::from_secs(240),
+        || {
+            checkpoint::newest_verified(&run_dir)
+                .ok()
+                .flatten()
+                .filter(|dir| dir.ends_with(checkpoint::CHECKPOINT))
+                .and_then(|dir| checkpoint::read_manifest(&dir).ok())
+                .filter(|m| m.policy_version >= 1)
+        },
+    );
+
+    // The disk fills up: every write to the run directory now fails with ENOSPC.
+    let filler = run_dir.join("filler");
+    let mut f = std::fs::File::create(&filler).unwrap();
+    let full = std::io::Write::write_all(&mut f, &vec![0u8; 32 << 20]);
+    assert!(full.is_err(), "the tmpfs took 32 MiB");
+    drop(f);
+    let (kept, kept_version) = newest(&run_dir);
+    let version_when_full = status(&rt, &laddr).unwrap().policy_version;
+    // Training goes on, each checkpoint cadence fails, is logged and counted, and the
+    // checkpoint on disk stays the one written before the disk filled.
+    let st = wait_for(
+        "three updates on a full disk",
+        Duration::from_secs(240),
+        || status(&rt, &laddr).filter(|s| s.policy_version >= version_when_full + 3),
+    );
+    let failures = wait_for(
+        "failed checkpoint writes counted",
+        Duration::from_secs(30),
+        || scraped(&metrics, "sacmrl_checkpoint_failures_total").filter(|&n| n >= 2.0),
+    );
+    assert!(
+        learner.log_text().contains("writing the checkpoint failed"),
+        "{}",
+        learner.log_text()
+    );
+    assert_eq!(health(&rt, &laddr), Some(1), "SERVING on a full disk");
+    assert_eq!(newest(&run_dir), (kept.clone(), kept_version));
+    assert!(kept_version <= version_when_full && st.policy_version > kept_version);
+    eprintln!(
+        "full disk: checkpoint at version {kept_version} kept while training reached version \
+         {}, {failures} failed checkpoint writes",
+        st.policy_version
+    );
+
+    // Space again: the next cadence writes a checkpoint; then SIGKILL and a restart resume it.
+    std::fs::remove_file(&filler).unwrap();
+    let (_, saved) = wait_for(
+        "a checkpoint after the disk freed up",
+        Duration::from_secs(240),
+        || {
+            checkpoint::newest_verified(&run_dir)
+                .ok()
+                .flatten()
+                .and_then(|dir| {
+                    checkpoint::read_manifest(&dir)
+                        .ok()
+                        .map(|m| (dir, m.policy_version))
+                })
+                .filter(|(_, v)| *v > st.policy_version)
+        },
+    );
+    learner.kill9();
+    let (mut learner, laddr) = start_learner_with_args(d, &cfg, &saddr, &run, &args);
+    let resumed = wait_for(
+        "the restarted learner's status",
+        Duration::from_secs(60),
+        || status(&rt, &laddr),
+    );
+    assert!(
+        resumed.policy_version >= saved,
+        "resumed at {} instead of {saved}:\n{}",
+        resumed.policy_version,
+        learner.log_text()
+    );
+    assert!(learner.log_text().contains("resumed from"));
+    assert!(terminate_driving(
+        &rt,
+        &mut learner,
+        Duration::from_secs(60)
+    ));
+}

@@ -182,6 +182,8 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
             "1500",
             "--worker-timeout-ms",
             "600000",
+            "--max-concurrent-acts",
+            "2",
         ],
     );
     let (saddr, laddr) = (saddr.as_str(), laddr.as_str());
@@ -706,6 +708,37 @@ fn hostile_calls_are_refused_change_nothing_and_training_goes_on() {
     let size = prost::Message::encoded_len(&st);
     assert!(size < 128 << 10, "GetStatus is {size} bytes");
     counted += 2;
+
+    // A flood of valid Act calls from 8 connections at once: each is answered (OK) or refused
+    // at once (RESOURCE_EXHAUSTED, over `--max-concurrent-acts 2` computing), never INTERNAL,
+    // and the learner stays healthy.
+    let version = status(&rt, laddr).unwrap().policy_version;
+    let (ok, busy) = rt.block_on(async {
+        let mut set = tokio::task::JoinSet::new();
+        for _ in 0..8 {
+            let client = learner_client(laddr);
+            for _ in 0..64 {
+                let mut c = client.clone();
+                let mut req = act_request(v, o, h);
+                req.policy_version = version;
+                set.spawn(async move { c.act(req).await.map(|_| ()) });
+            }
+        }
+        let (mut ok, mut busy) = (0, 0);
+        while let Some(r) = set.join_next().await {
+            match r.unwrap() {
+                Ok(()) => ok += 1,
+                Err(s) if s.code() == Code::ResourceExhausted => busy += 1,
+                Err(s) => panic!("a flooded Act: {s:?}"),
+            }
+        }
+        (ok, busy)
+    });
+    assert!(ok > 0, "no Act of the flood was answered");
+    assert!(busy > 0, "512 Act calls at once never found 2 computing");
+    assert_eq!(health(&rt, laddr), Some(1));
+    println!("Act flood: 512 calls, {ok} answered, {busy} refused as busy");
+    counted += 1;
 
     // Training went on: honest pushes were taken and made updates, and the task others tried
     // to take over is still the honest worker's to push and report.

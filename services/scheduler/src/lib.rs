@@ -25,9 +25,13 @@
 //!   are refused (FAILED_PRECONDITION; Abandon releases only the caller's own leases), and
 //!   `CheckTask` tells the learner whether a push's worker id, z and importance weight are
 //!   the lease's (for a task reported recently: a keyed 64-bit fingerprint of them, kept with
-//!   the id). A worker id is what the client says it is: ownership stops one worker from
-//!   taking over another's leases by accident or by guessing task ids, not a client that
-//!   knows another's id.
+//!   the id). With the shared worker token a worker id is what the client says it is:
+//!   ownership stops one worker from taking over another's leases by accident or by guessing
+//!   task ids, not a holder of that token who knows another's id. Worker identities
+//!   (`--worker-identities-file`, `sacmrl_runtime::security::check_worker_claim`) close that:
+//!   the ids `NAME` and `NAME/...` are usable only with the token of identity `NAME`
+//!   (PERMISSION_DENIED otherwise), in Lease, Report and Abandon here and in the learner's
+//!   pushes and heartbeats.
 //! - Bounds: leases per worker id and in total are capped (`--max-leases-per-worker`,
 //!   `--max-leases`: RESOURCE_EXHAUSTED), lease bookkeeping is O(log n), every string is
 //!   length-checked, Abandon lists are capped, and log lines show at most
@@ -54,6 +58,7 @@ use sacmrl_proto::net::unix_ms;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::scheduler_server::{Scheduler as SchedulerApi, SchedulerServer};
 use sacmrl_runtime::Shutdown;
+use sacmrl_runtime::security::{Caller, check_worker_claim};
 use sacmrl_scheduler::{LeaseLimits, Scheduler, SchedulerError, SchedulerState};
 
 /// How a scheduler process runs.
@@ -352,10 +357,12 @@ impl SchedulerApi for SchedulerService {
         &self,
         request: Request<v1::LeaseRequest>,
     ) -> Result<Response<v1::LeaseReply>, Status> {
+        let caller = request.extensions().get::<Caller>().cloned();
         let req = request.into_inner();
         if let Some(status) = bad_worker_id(&req.worker_id) {
             return Err(status);
         }
+        check_worker_claim(caller.as_ref(), &req.worker_id)?;
         let n = match req.max_tasks {
             0 => 1,
             n if n <= 64 => n as usize,
@@ -396,10 +403,12 @@ impl SchedulerApi for SchedulerService {
         &self,
         request: Request<v1::ReportRequest>,
     ) -> Result<Response<v1::ReportReply>, Status> {
+        let caller = request.extensions().get::<Caller>().cloned();
         let req = request.into_inner();
         if let Some(status) = bad_worker_id(&req.worker_id) {
             return Err(status);
         }
+        check_worker_claim(caller.as_ref(), &req.worker_id)?;
         if !req.meta_return.is_finite() {
             return Err(Status::invalid_argument(format!(
                 "meta_return {} is not finite",
@@ -491,10 +500,12 @@ impl SchedulerApi for SchedulerService {
         &self,
         request: Request<v1::AbandonRequest>,
     ) -> Result<Response<v1::AbandonReply>, Status> {
+        let caller = request.extensions().get::<Caller>().cloned();
         let req = request.into_inner();
         if let Some(status) = bad_worker_id(&req.worker_id) {
             return Err(status);
         }
+        check_worker_claim(caller.as_ref(), &req.worker_id)?;
         if req.task_ids.len() > limits::MAX_ABANDON_TASK_IDS {
             return Err(Status::invalid_argument(format!(
                 "{} task ids in one Abandon call is over the limit of {}",
