@@ -7,8 +7,9 @@
 #      image, as scripts/cluster-secrets.sh does) into a temporary directory;
 #   5. `up -d` with configs/smoke.toml and see the policy version advance in the learner's
 #      /metrics, trajectories arriving over shared memory;
-#      check that the learner's gRPC port speaks only TLS and refuses a call without a token
-#      (UNAUTHENTICATED);
+#      check that the learner's gRPC port speaks only TLS, refuses a call without a token and
+#      one with a wrong token (UNAUTHENTICATED) and serves the worker token (the CLI of the
+#      learner image as the client);
 #   6. `--scale rollout-worker=3` and see three workers in the learner's metrics and three
 #      worker targets up in Prometheus, which also answers the collision rate;
 #   7. `down -v` and check that no container, volume or network of the project is left.
@@ -94,23 +95,33 @@ shm=$(metric sacmrl_meta_rollouts_total 'transport="shm"')
 log "policy version $(metric sacmrl_policy_version), $shm meta-rollouts over shared memory"
 
 log "the learner's gRPC port: TLS only, and a call without a token is UNAUTHENTICATED"
-grpc_call() { # extra curl args...: the response headers of an empty GetStatus call
-  curl -sS -o /dev/null -D - --http2 -X POST -H 'content-type: application/grpc' -H 'te: trailers' \
-    --data-binary @<(printf '\0\0\0\0\0') "$@" 2>&1 || true
-}
 if curl -sS -o /dev/null --http2-prior-knowledge "http://127.0.0.1:$SACMRL_LEARNER_PORT/" 2>/dev/null; then
   fail "the learner answered plaintext HTTP/2"
 fi
-answer=$(grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" \
-  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus")
+# A raw call without a token, over TLS with the cluster's CA. It sends no body: the server
+# refuses before reading one, and a refusal that overtakes a body curl is still sending is
+# reset under it (curl: "(92) Stream error in the HTTP/2 framing layer"), which a gRPC client
+# handles and curl does not.
+answer=$(curl -sS -o /dev/null -D - --http2 -X POST -H 'content-type: application/grpc' -H 'te: trailers' \
+  --cacert "$SACMRL_SECRETS_DIR/ca.pem" "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus" 2>&1 || true)
 grep -qi 'grpc-status: *16' <<<"$answer" ||
   fail "GetStatus without a token was not UNAUTHENTICATED; the answer: $answer"
-answer=$(grpc_call --cacert "$SACMRL_SECRETS_DIR/ca.pem" -H "authorization: Bearer $(cat "$SACMRL_SECRETS_DIR/worker.token")" \
-  "https://127.0.0.1:$SACMRL_LEARNER_PORT/sacmrl.v1.Learner/GetStatus")
-if grep -qi 'grpc-status: *16' <<<"$answer"; then
-  fail "GetStatus with the worker token was refused; the answer: $answer"
+# A real client (the CLI of the learner image, on the host's network): a wrong token is
+# refused, the worker token is served.
+cli() { # token file name in the secrets directory (files mounted one by one, as compose does)
+  docker run --rm --network host -v "$SACMRL_SECRETS_DIR/ca.pem:/secrets/ca.pem:ro" \
+    -v "$SACMRL_SECRETS_DIR/$1:/secrets/token:ro" --entrypoint sacmrl sacmrl-learner:latest \
+    status --learner "127.0.0.1:$SACMRL_LEARNER_PORT" --tls-ca /secrets/ca.pem --token-file /secrets/token 2>&1
+}
+printf 'not-a-token-of-this-cluster-0000' >"$SACMRL_SECRETS_DIR/wrong.token"
+chown 10001:10001 "$SACMRL_SECRETS_DIR/wrong.token"
+if answer=$(cli wrong.token); then
+  fail "sacmrl status with a wrong token was served: $answer"
 fi
-log "TLS on, no token: UNAUTHENTICATED; worker token: accepted"
+grep -q 'invalid bearer token' <<<"$answer" || fail "a wrong token was not UNAUTHENTICATED: $answer"
+answer=$(cli worker.token) || fail "sacmrl status with the worker token failed: $answer"
+grep -q 'policy version' <<<"$answer" || fail "sacmrl status with the worker token: $answer"
+log "TLS on; no token and a wrong token: UNAUTHENTICATED; the worker token: served"
 
 log "scaling rollout-worker 1 -> 3"
 dc up -d --no-recreate --scale rollout-worker=3 >/dev/null 2>&1 || fail "compose up --scale"
