@@ -380,6 +380,7 @@ async fn serve(
     let api = LearnerServer::new(service::LearnerService::new(
         shared,
         cli.max_concurrent_acts,
+        shutdown.clone(),
     ))
     .max_decoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES)
     .max_encoding_message_size(sacmrl_proto::MAX_MESSAGE_BYTES);

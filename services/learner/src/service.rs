@@ -28,16 +28,21 @@ pub struct LearnerService {
     /// Permits of the `Act` calls computing now (`--max-concurrent-acts`).
     pub act_permits: Arc<tokio::sync::Semaphore>,
     max_acts: usize,
+    /// The process's shutdown: open `WatchPolicy` streams end with it, so that they do not
+    /// hold the server's graceful shutdown (and the final checkpoint) open.
+    shutdown: sacmrl_runtime::Shutdown,
 }
 
 impl LearnerService {
-    /// The service of `shared`, computing at most `max_acts` Act calls at once.
-    pub fn new(shared: Arc<Shared>, max_acts: usize) -> Self {
+    /// The service of `shared`, computing at most `max_acts` Act calls at once; its policy
+    /// watches end when `shutdown` fires.
+    pub fn new(shared: Arc<Shared>, max_acts: usize, shutdown: sacmrl_runtime::Shutdown) -> Self {
         let max_acts = max_acts.max(1);
         Self {
             shared,
             act_permits: Arc::new(tokio::sync::Semaphore::new(max_acts)),
             max_acts,
+            shutdown,
         }
     }
 }
@@ -173,19 +178,27 @@ impl LearnerApi for LearnerService {
         let after = req.after_version;
         let mut rx = self.shared.policy_tx.subscribe();
         let (tx, out) = tokio::sync::mpsc::channel(2);
+        let shutdown = self.shutdown.clone();
         tokio::spawn(async move {
-            let mut last = after;
-            loop {
-                let snap = rx.borrow_and_update().clone();
-                if snap.proto.policy_version != last {
-                    last = snap.proto.policy_version;
-                    if tx.send(Ok(snap.proto.clone())).await.is_err() {
+            let watch = async move {
+                let mut last = after;
+                loop {
+                    let snap = rx.borrow_and_update().clone();
+                    if snap.proto.policy_version != last {
+                        last = snap.proto.policy_version;
+                        if tx.send(Ok(snap.proto.clone())).await.is_err() {
+                            return;
+                        }
+                    }
+                    if rx.changed().await.is_err() {
                         return;
                     }
                 }
-                if rx.changed().await.is_err() {
-                    return;
-                }
+            };
+            // The stream ends (and its sender drops) when the learner shuts down.
+            tokio::select! {
+                () = watch => {}
+                () = shutdown.wait() => {}
             }
         });
         Ok(Response::new(Box::pin(

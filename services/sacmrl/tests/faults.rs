@@ -573,6 +573,14 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
     let full = std::io::Write::write_all(&mut f, &vec![0u8; 32 << 20]);
     assert!(full.is_err(), "the tmpfs took 32 MiB");
     drop(f);
+    // Checkpoints are written one after another by the training thread: once one has failed,
+    // the one before it is complete, and every later one fails while the disk stays full.
+    let failed = "writing the checkpoint failed";
+    wait_for(
+        "a failed checkpoint write",
+        Duration::from_secs(120),
+        || learner.log_text().contains(failed).then_some(()),
+    );
     let (kept, kept_version) = newest(&run_dir);
     let version_when_full = status(&rt, &laddr).unwrap().policy_version;
     // Training goes on, each checkpoint cadence fails, is logged and counted, and the
@@ -586,11 +594,6 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
         "failed checkpoint writes counted",
         Duration::from_secs(30),
         || scraped(&metrics, "sacmrl_checkpoint_failures_total").filter(|&n| n >= 2.0),
-    );
-    assert!(
-        learner.log_text().contains("writing the checkpoint failed"),
-        "{}",
-        learner.log_text()
     );
     assert_eq!(health(&rt, &laddr), Some(1), "SERVING on a full disk");
     assert_eq!(newest(&run_dir), (kept.clone(), kept_version));
@@ -632,9 +635,6 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
         learner.log_text()
     );
     assert!(learner.log_text().contains("resumed from"));
-    assert!(terminate_driving(
-        &rt,
-        &mut learner,
-        Duration::from_secs(60)
-    ));
+    let stopped = terminate_driving(&rt, &mut learner, Duration::from_secs(60));
+    assert!(stopped, "{}", learner.log_text());
 }
