@@ -120,12 +120,11 @@ pub const DEFAULT_PUSH_IDLE_TIMEOUT_MS: u64 = 10_000;
 /// after it and is not counted.
 pub const DEFAULT_PUSH_STREAM_TIMEOUT_MS: u64 = 60_000;
 
-/// Default most `Act` calls the learner computes at once (`--max-concurrent-acts`; an
-/// external simulator's policy queries);
-/// a call beyond them is RESOURCE_EXHAUSTED at once (clients retry with backoff) instead of
-/// queueing unbounded work on the blocking thread pool. Each call is at most
-/// `MAX_ACT_SLOTS` slots, so this also bounds the memory Act can hold.
-pub const MAX_CONCURRENT_ACTS: usize = 64;
+/// Default most `Act` calls (an external simulator's policy queries) the learner computes at
+/// once (`--max-concurrent-acts`); a call beyond them is RESOURCE_EXHAUSTED at once (clients
+/// retry with backoff) instead of queueing unbounded work on the blocking thread pool. Each
+/// call is at most `MAX_ACT_SLOTS` slots, so this also bounds the memory Act can hold.
+pub const DEFAULT_MAX_CONCURRENT_ACTS: usize = 64;
 
 /// HTTP/2 streams one client connection may have open at once on every sacmrl server
 /// (SETTINGS_MAX_CONCURRENT_STREAMS): a worker needs a few (its policy watch, a push, unary

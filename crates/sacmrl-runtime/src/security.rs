@@ -138,13 +138,28 @@ pub fn identity_token_file(name: &str) -> String {
     format!("worker-{name}.token")
 }
 
-/// Whether `name` may name a worker identity.
-pub fn valid_identity(name: &str) -> bool {
-    !name.is_empty()
-        && name.len() <= MAX_IDENTITY_BYTES
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+/// Worker identity names: each 1 to [`MAX_IDENTITY_BYTES`] ASCII letters, digits, `.`, `_`
+/// or `-` (so no `/`: `NAME/...` is the identity's own id space), none given twice.
+pub fn check_identity_names<'a>(names: impl IntoIterator<Item = &'a str>) -> anyhow::Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    for name in names {
+        let valid = !name.is_empty()
+            && name.len() <= MAX_IDENTITY_BYTES
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b));
+        if !valid {
+            bail!(
+                "worker identity `{}`: 1 to {MAX_IDENTITY_BYTES} ASCII letters, digits, `.`, `_` \
+                 or `-`",
+                sacmrl_proto::limits::for_log(name)
+            );
+        }
+        if !seen.insert(name) {
+            bail!("worker identity `{name}` is named twice");
+        }
+    }
+    Ok(())
 }
 
 /// The names a generated server certificate is valid for by default: loopback, and the
@@ -383,13 +398,19 @@ fn load_token(file: Option<&Path>, env: &str, what: &str) -> anyhow::Result<Opti
         },
     };
     let token = raw.trim().to_string();
+    check_token(&token, what)?;
+    Ok(Some(token))
+}
+
+/// A token a server accepts: at least 16 characters, printable ASCII.
+fn check_token(token: &str, what: &str) -> anyhow::Result<()> {
     if token.len() < 16 {
         bail!("the {what} token is shorter than 16 characters");
     }
     if !token.bytes().all(|b| b.is_ascii_graphic()) {
         bail!("the {what} token has characters other than printable ASCII");
     }
-    Ok(Some(token))
+    Ok(())
 }
 
 /// The `NAME TOKEN` lines of a worker identities file.
@@ -451,11 +472,12 @@ fn digest(token: &str) -> [u8; 32] {
 pub struct Tokens {
     worker: [u8; 32],
     admin: [u8; 32],
-    /// Worker tokens bound to identities: (name, digest).
-    named: Vec<(Arc<str>, [u8; 32])>,
-    /// The identity names, which only their own tokens may use as worker ids.
-    reserved: Arc<[Arc<str>]>,
+    /// Worker tokens bound to identities: (name, digest); shared with every [`Caller`].
+    named: Identities,
 }
+
+/// Worker identities: (name, token digest).
+type Identities = Arc<[(Arc<str>, [u8; 32])]>;
 
 /// Who made a request, as the auth layer found it; in the request's extensions for the
 /// services ([`check_worker_claim`]).
@@ -464,7 +486,15 @@ pub struct Caller {
     pub role: Role,
     /// The identity of a named worker token; `None` for the shared worker token and admin.
     pub identity: Option<Arc<str>>,
-    reserved: Arc<[Arc<str>]>,
+    /// Every identity of the server, whose ids only their own tokens may use.
+    identities: Identities,
+}
+
+impl Caller {
+    /// The caller the auth layer found for `request` (`None` on an `--insecure` server).
+    pub fn of<T>(request: &tonic::Request<T>) -> Option<Self> {
+        request.extensions().get::<Self>().cloned()
+    }
 }
 
 fn claims(id: &str, name: &str) -> bool {
@@ -482,12 +512,14 @@ pub fn check_worker_claim(caller: Option<&Caller>, worker_id: &str) -> Result<()
     }
     match &caller.identity {
         Some(name) if !claims(worker_id, name) => Err(Status::permission_denied(format!(
-            "the token of worker identity `{name}` may use only the worker ids `{name}` and              `{name}/...`"
+            "the token of worker identity `{name}` may use only the worker ids `{name}` and \
+             `{name}/...`"
         ))),
         Some(_) => Ok(()),
-        None => match caller.reserved.iter().find(|r| claims(worker_id, r)) {
-            Some(r) => Err(Status::permission_denied(format!(
-                "worker ids `{r}` and `{r}/...` belong to a worker identity: only its token                  may use them"
+        None => match caller.identities.iter().find(|(r, _)| claims(worker_id, r)) {
+            Some((r, _)) => Err(Status::permission_denied(format!(
+                "worker ids `{r}` and `{r}/...` belong to a worker identity: only its token \
+                 may use them"
             ))),
             None => Ok(()),
         },
@@ -505,39 +537,26 @@ impl Tokens {
         Self {
             worker: digest(worker),
             admin: digest(admin),
-            named: Vec::new(),
-            reserved: Arc::from(Vec::new()),
+            named: Arc::from(Vec::new()),
         }
     }
 
-    /// These tokens and the worker identities `(name, token)`: names valid
-    /// ([`valid_identity`]) and distinct, every token at least 16 printable characters and
-    /// different from all others.
+    /// These tokens and the worker identities `(name, token)`: names valid and distinct
+    /// ([`check_identity_names`]), every token valid and different from all others.
     pub fn with_identities(mut self, identities: &[(String, String)]) -> anyhow::Result<Self> {
+        check_identity_names(identities.iter().map(|(n, _)| n.as_str()))?;
         let mut digests = vec![self.worker, self.admin];
+        let mut named = Vec::with_capacity(identities.len());
         for (name, token) in identities {
-            if !valid_identity(name) {
-                bail!(
-                    "worker identity `{}`: 1 to {MAX_IDENTITY_BYTES} ASCII letters, digits,                      `.`, `_` or `-`",
-                    sacmrl_proto::limits::for_log(name)
-                );
-            }
-            if self.named.iter().any(|(n, _)| &**n == name) {
-                bail!("worker identity `{name}` is named twice");
-            }
-            if token.len() < 16 || !token.bytes().all(|b| b.is_ascii_graphic()) {
-                bail!(
-                    "the token of worker identity `{name}`: at least 16 printable ASCII                      characters"
-                );
-            }
+            check_token(token, &format!("worker identity `{name}`'s"))?;
             let d = digest(token);
             if digests.contains(&d) {
                 bail!("the token of worker identity `{name}` is another token's too");
             }
             digests.push(d);
-            self.named.push((Arc::from(name.as_str()), d));
+            named.push((Arc::from(name.as_str()), d));
         }
-        self.reserved = self.named.iter().map(|(n, _)| n.clone()).collect();
+        self.named = named.into();
         Ok(self)
     }
 
@@ -553,7 +572,7 @@ impl Tokens {
         let is_worker = bool::from(d.as_slice().ct_eq(self.worker.as_slice()));
         let is_admin = bool::from(d.as_slice().ct_eq(self.admin.as_slice()));
         let mut named = None;
-        for (name, nd) in &self.named {
+        for (name, nd) in self.named.iter() {
             if bool::from(d.as_slice().ct_eq(nd.as_slice())) {
                 named = Some(name.clone());
             }
@@ -561,7 +580,7 @@ impl Tokens {
         let caller = |role, identity| Caller {
             role,
             identity,
-            reserved: self.reserved.clone(),
+            identities: self.named.clone(),
         };
         match (is_admin, is_worker, named) {
             (true, _, _) => Some(caller(Role::Admin, None)),
@@ -830,7 +849,6 @@ impl SecretFiles {
     }
 }
 
-/// A fresh random token: 32 bytes from the operating system's generator, as 64 hex digits.
 /// Writes a token per worker identity in `names` (`worker-NAME.token`, what that worker
 /// presents) and the servers' [`WORKER_IDENTITIES_FILE`] with all of them, into `dir` (mode
 /// 0600); the file names written.
@@ -839,18 +857,9 @@ pub fn generate_identities(dir: &Path, names: &[String]) -> anyhow::Result<Vec<S
         "# Worker identities: NAME TOKEN. The token of NAME may use only the worker ids NAME and\n\
          # NAME/...; no other token may use them. For the servers' --worker-identities-file.\n",
     );
+    check_identity_names(names.iter().map(String::as_str))?;
     let mut files = Vec::new();
-    for (i, name) in names.iter().enumerate() {
-        if !valid_identity(name) {
-            bail!(
-                "worker identity `{}`: 1 to {MAX_IDENTITY_BYTES} ASCII letters, digits, `.`, `_` \
-                 or `-`",
-                sacmrl_proto::limits::for_log(name)
-            );
-        }
-        if names[..i].contains(name) {
-            bail!("worker identity `{name}` is named twice");
-        }
+    for name in names {
         let token = new_token()?;
         let file = identity_token_file(name);
         write_private(&dir.join(&file), token.as_bytes())?;
@@ -862,6 +871,7 @@ pub fn generate_identities(dir: &Path, names: &[String]) -> anyhow::Result<Vec<S
     Ok(files)
 }
 
+/// A fresh random token: 32 bytes from the operating system's generator, as 64 hex digits.
 pub fn new_token() -> anyhow::Result<String> {
     let mut bytes = [0u8; 32];
     os_random(&mut bytes)?;

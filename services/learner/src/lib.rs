@@ -95,7 +95,7 @@ pub struct LearnerCli {
     #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_MAX_PUSH_STREAMS)]
     pub max_push_streams: usize,
     /// Most Act calls computed at once (more: RESOURCE_EXHAUSTED, retried).
-    #[arg(long, default_value_t = sacmrl_proto::limits::MAX_CONCURRENT_ACTS)]
+    #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_MAX_CONCURRENT_ACTS)]
     pub max_concurrent_acts: usize,
     /// A push stream with no message for this long is cancelled (DEADLINE_EXCEEDED).
     #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_PUSH_IDLE_TIMEOUT_MS)]
@@ -112,7 +112,8 @@ pub struct LearnerCli {
 const HEALTH_SERVICES: &[&str] = &["sacmrl.v1.Learner"];
 
 /// How long a learner whose training thread failed waits for its server to shut down before
-/// it exits anyway (open `WatchPolicy` streams can hold a graceful shutdown).
+/// it exits anyway: a backstop for a client stream that outlives the graceful shutdown
+/// (policy watches end with the shutdown; push streams have their own time limits).
 const FAILED_EXIT_GRACE: Duration = Duration::from_secs(10);
 
 /// Largest encoded trajectory message accepted (one chunk).

@@ -65,7 +65,7 @@ impl LearnerApi for LearnerService {
                 shared.settings.max_push_streams
             )));
         };
-        let caller = request.extensions().get::<Caller>().cloned();
+        let caller = Caller::of(&request);
         let mut stream = request.into_inner();
         let mut header: Option<v1::MetaRolloutHeader> = None;
         let mut chunks = Vec::new();
@@ -168,7 +168,7 @@ impl LearnerApi for LearnerService {
         &self,
         request: Request<v1::WatchPolicyRequest>,
     ) -> Result<Response<Self::WatchPolicyStream>, Status> {
-        let caller = request.extensions().get::<Caller>().cloned();
+        let caller = Caller::of(&request);
         let req = request.into_inner();
         if !req.worker_id.is_empty() {
             sacmrl_proto::limits::check_worker_id(&req.worker_id)
@@ -253,7 +253,7 @@ impl LearnerApi for LearnerService {
         &self,
         request: Request<v1::WorkerHeartbeat>,
     ) -> Result<Response<v1::HeartbeatReply>, Status> {
-        let caller = request.extensions().get::<Caller>().cloned();
+        let caller = Caller::of(&request);
         let hb = request.into_inner();
         sacmrl_proto::limits::check_worker_id(&hb.worker_id)
             .map_err(|e| Status::invalid_argument(e.to_string()))?;

@@ -71,16 +71,9 @@ fn generate(args: GenerateArgs) -> Result<()> {
             names.push(n.clone());
         }
     }
-    if let Some(bad) = args
-        .worker_identities
-        .iter()
-        .find(|n| !sec::valid_identity(n))
-    {
-        bail!(
-            "--worker-identity `{bad}`: 1 to {} ASCII letters, digits, `.`, `_` or `-`",
-            sec::MAX_IDENTITY_BYTES
-        );
-    }
+    // Checked before anything is written.
+    sec::check_identity_names(args.worker_identities.iter().map(String::as_str))
+        .context("--worker-identity")?;
     sec::generate_secrets(&args.out, &names)?;
     let mut files: Vec<String> = files.iter().map(|f| f.to_string()).collect();
     if !args.worker_identities.is_empty() {

@@ -428,14 +428,19 @@ fn reports_that_complete_rounds_never_fail_while_the_persister_writes() {
     );
 }
 
-/// A small tmpfs at `dir` (root only); false where it cannot be mounted.
-fn mount_tmpfs(dir: &Path, size: &str) -> bool {
+/// A small tmpfs mounted at `dir` (root only), unmounted when the guard drops; `None`, after
+/// saying the test is skipped, where it cannot be mounted.
+fn mount_tmpfs(dir: &Path, size: &str) -> Option<Unmount> {
     std::fs::create_dir_all(dir).unwrap();
-    std::process::Command::new("mount")
+    let mounted = std::process::Command::new("mount")
         .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
         .arg(dir)
         .status()
-        .is_ok_and(|s| s.success())
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("SKIPPED: cannot mount a tmpfs here (needs root)");
+    }
+    mounted.then(|| Unmount(dir.to_path_buf()))
 }
 
 struct Unmount(PathBuf);
@@ -452,11 +457,9 @@ fn a_full_disk_does_not_fail_applied_reports_and_the_rounds_survive_a_kill() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let disk = d.join("disk");
-    if !mount_tmpfs(&disk, "1m") {
-        eprintln!("SKIPPED: cannot mount a tmpfs here (needs root)");
+    let Some(_unmount) = mount_tmpfs(&disk, "1m") else {
         return;
-    }
-    let _unmount = Unmount(disk.clone());
+    };
     let cfg = small_config(d);
     let run = unique_run_id("fulldisk");
     let rt = rt();
@@ -539,11 +542,9 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
     let d = dir.path();
     // The learner's run directory is a 16 MiB tmpfs of its own (a checkpoint is ~100 KB).
     let run_dir = d.join("run");
-    if !mount_tmpfs(&run_dir, "16m") {
-        eprintln!("SKIPPED: cannot mount a tmpfs here (needs root)");
+    let Some(_unmount) = mount_tmpfs(&run_dir, "16m") else {
         return;
-    }
-    let _unmount = Unmount(run_dir.clone());
+    };
     let cfg = small_config(d);
     let run = unique_run_id("learnerdisk");
     let rt = rt();

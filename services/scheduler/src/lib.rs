@@ -357,7 +357,7 @@ impl SchedulerApi for SchedulerService {
         &self,
         request: Request<v1::LeaseRequest>,
     ) -> Result<Response<v1::LeaseReply>, Status> {
-        let caller = request.extensions().get::<Caller>().cloned();
+        let caller = Caller::of(&request);
         let req = request.into_inner();
         if let Some(status) = bad_worker_id(&req.worker_id) {
             return Err(status);
@@ -403,7 +403,7 @@ impl SchedulerApi for SchedulerService {
         &self,
         request: Request<v1::ReportRequest>,
     ) -> Result<Response<v1::ReportReply>, Status> {
-        let caller = request.extensions().get::<Caller>().cloned();
+        let caller = Caller::of(&request);
         let req = request.into_inner();
         if let Some(status) = bad_worker_id(&req.worker_id) {
             return Err(status);
@@ -500,7 +500,7 @@ impl SchedulerApi for SchedulerService {
         &self,
         request: Request<v1::AbandonRequest>,
     ) -> Result<Response<v1::AbandonReply>, Status> {
-        let caller = request.extensions().get::<Caller>().cloned();
+        let caller = Caller::of(&request);
         let req = request.into_inner();
         if let Some(status) = bad_worker_id(&req.worker_id) {
             return Err(status);
