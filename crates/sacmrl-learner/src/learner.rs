@@ -472,10 +472,9 @@ impl Learner {
         // libtorch's own default ignores); callers with rollout workers beside the learner set
         // `torch_threads` from `LearnerConfig::threads_for` first.
         tch::set_num_threads(config.threads_for(available_cores(), 0) as i32);
-        tch::manual_seed(seed as i64);
         let device = config.device.device();
         let vs = nn::VarStore::new(device);
-        let net = PolicyNet::new(&vs.root(), model)?;
+        let net = crate::with_seeded_torch_rng(seed as i64, || PolicyNet::new(&vs.root(), model))?;
         let params = net
             .named_parameters()
             .into_iter()
@@ -1671,6 +1670,7 @@ mod cuda_tests {
         };
         let honest = batch(0);
         let mut learner = make();
+        let initial = optimiser_state(&learner);
         // One honest update first, so the moments are not zeros.
         learner.update(&honest, 0.1).unwrap();
         let before = optimiser_state(&learner);
@@ -1721,6 +1721,12 @@ mod cuda_tests {
 
         // The honest update afterwards equals that of a learner that never saw the bad ones.
         let mut clean = make();
+        // The same seed gives the same weights, however many tests build networks beside
+        // this one (the seeded initialisation holds libtorch's generator).
+        assert!(
+            optimiser_state(&clean) == initial,
+            "the seed gave other weights"
+        );
         clean.update(&honest, 0.1).unwrap();
         learner.update(&honest, 0.3).unwrap();
         clean.update(&honest, 0.3).unwrap();

@@ -1027,9 +1027,9 @@ mod tests {
     }
 
     fn build(seed: i64) -> (nn::VarStore, PolicyNet) {
-        tch::manual_seed(seed);
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = PolicyNet::new(&vs.root(), small_config()).unwrap();
+        let net = crate::with_seeded_torch_rng(seed, || PolicyNet::new(&vs.root(), small_config()))
+            .unwrap();
         (vs, net)
     }
 
@@ -1281,9 +1281,9 @@ mod tests {
     fn runs_and_trains_on_the_available_device() {
         // CUDA where present (the learner's production device), CPU otherwise.
         let device = Device::cuda_if_available();
-        tch::manual_seed(11);
         let vs = nn::VarStore::new(device);
-        let net = PolicyNet::new(&vs.root(), small_config()).unwrap();
+        let net = crate::with_seeded_torch_rng(11, || PolicyNet::new(&vs.root(), small_config()))
+            .unwrap();
         let config = small_config();
         // Inputs are built on the CPU: forward_step moves them to the model's device.
         let step = inputs(&config);

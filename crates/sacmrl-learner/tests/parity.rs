@@ -19,9 +19,10 @@ fn config() -> ModelConfig {
 /// is scaled up 100× from its near-uniform initialisation so the logits are O(1) and their
 /// comparison means something.
 fn network() -> (nn::VarStore, PolicyNet) {
-    tch::manual_seed(20240611);
     let vs = nn::VarStore::new(Device::Cpu);
-    let mut net = PolicyNet::new(&vs.root(), config()).unwrap();
+    let mut net = sacmrl_learner::with_seeded_torch_rng(20240611, || {
+        PolicyNet::new(&vs.root(), config()).unwrap()
+    });
     let mut weights = net.export_weights(5).unwrap();
     for value in &mut weights.tensors.get_mut("gate.weight").unwrap().data {
         *value *= 4.0;
@@ -60,7 +61,13 @@ fn comm_masks() -> Tensor {
     masks
 }
 
+/// Random inputs, the same in every run (drawn from a seeded generator no other test of
+/// this binary draws from at the same time).
 fn sequence_inputs() -> SequenceInputs {
+    sacmrl_learner::with_seeded_torch_rng(7, draw_sequence_inputs)
+}
+
+fn draw_sequence_inputs() -> SequenceInputs {
     let options = (Kind::Float, Device::Cpu);
     SequenceInputs {
         obs: Tensor::randn([N_STEPS, N_ENVS, N_VESSELS, 52], options),
@@ -99,10 +106,12 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 fn pure_rust_policy_matches_tch_over_chained_steps() {
     let (_vs, net) = network();
     let inputs = sequence_inputs();
-    let h0 = Tensor::randn(
-        [N_ENVS, N_VESSELS, config().gru_hidden as i64],
-        (Kind::Float, Device::Cpu),
-    ) * 0.5;
+    let h0 = sacmrl_learner::with_seeded_torch_rng(8, || {
+        Tensor::randn(
+            [N_ENVS, N_VESSELS, config().gru_hidden as i64],
+            (Kind::Float, Device::Cpu),
+        ) * 0.5
+    });
     let reference = tch::no_grad(|| net.forward_sequence(&inputs, &h0).unwrap());
 
     let policy = Policy::new(&net.export_weights(5).unwrap()).unwrap();
