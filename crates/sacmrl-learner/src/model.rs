@@ -1011,19 +1011,25 @@ mod tests {
 
     /// Two environments of three vessels; in env 0 vessels 0 and 1 hear each other and 2 is
     /// isolated, in env 1 everyone hears everyone else.
-    fn inputs(config: &ModelConfig) -> StepInputs {
+    fn inputs(config: &ModelConfig, seed: i64) -> StepInputs {
         let comm_mask = Tensor::from_slice(&[
             0.0f32, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, //
             0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 0.0,
         ])
         .reshape([2, 3, 3]);
         StepInputs {
-            obs: Tensor::randn([2, 3, config.obs_dim as i64], (Kind::Float, Device::Cpu)),
+            obs: randn(seed, &[2, 3, config.obs_dim as i64]),
             prev_action: Tensor::from_slice(&[-1i64, 0, 4, 2, -1, 1]).reshape([2, 3]),
             prev_reward: Tensor::from_slice(&[0.0f32, -0.5, 0.2, 1.0, 0.0, -1.0]).reshape([2, 3]),
             prev_done: Tensor::from_slice(&[0.0f32, 0.0, 1.0, 0.0, 1.0, 0.0]).reshape([2, 3]),
             comm_mask,
         }
+    }
+
+    /// Standard-normal values drawn from libtorch's generator seeded with `seed`, under its
+    /// lock: an unlocked draw could land between two of another test's seeded inits.
+    fn randn(seed: i64, shape: &[i64]) -> Tensor {
+        crate::with_seeded_torch_rng(seed, || Tensor::randn(shape, (Kind::Float, Device::Cpu)))
     }
 
     fn build(seed: i64) -> (nn::VarStore, PolicyNet) {
@@ -1093,7 +1099,7 @@ mod tests {
         let (_vs, net) = build(4);
         let config = small_config();
         let out = net
-            .forward_step(&inputs(&config), &net.initial_hidden(2, 3))
+            .forward_step(&inputs(&config, 1), &net.initial_hidden(2, 3))
             .unwrap();
         assert_eq!(out.logits.size(), [2, 3, 5]);
         for t in [
@@ -1112,8 +1118,8 @@ mod tests {
     fn counterfactual_values_agree_with_the_gate_and_isolation() {
         let (_vs, net) = build(5);
         let config = small_config();
-        let h = Tensor::randn([2, 3, 7], (Kind::Float, Device::Cpu));
-        let out = net.forward_step(&inputs(&config), &h).unwrap();
+        let h = randn(51, &[2, 3, 7]);
+        let out = net.forward_step(&inputs(&config, 2), &h).unwrap();
         let gate_on = Vec::<f32>::try_from(&out.gate_on.view([-1])).unwrap();
         let value = Vec::<f32>::try_from(&out.value.view([-1])).unwrap();
         let comm = Vec::<f32>::try_from(&out.value_comm.view([-1])).unwrap();
@@ -1136,7 +1142,7 @@ mod tests {
     fn no_neighbour_gives_no_nan_and_no_nan_gradient() {
         let (_vs, net) = build(6);
         let config = small_config();
-        let mut step = inputs(&config);
+        let mut step = inputs(&config, 3);
         step.comm_mask = Tensor::zeros([2, 3, 3], (Kind::Float, Device::Cpu));
         let out = net.forward_step(&step, &net.initial_hidden(2, 3)).unwrap();
         (out.value.sum(Kind::Float) + out.logits.sum(Kind::Float)).backward();
@@ -1155,7 +1161,7 @@ mod tests {
         let (_vs, net) = build(7);
         let config = small_config();
         let out = net
-            .forward_step(&inputs(&config), &net.initial_hidden(2, 3))
+            .forward_step(&inputs(&config, 4), &net.initial_hidden(2, 3))
             .unwrap();
         let has_grad = |t: &Tensor| {
             let g = t.grad();
@@ -1167,7 +1173,7 @@ mod tests {
 
         let (_vs, net) = build(7);
         let out = net
-            .forward_step(&inputs(&config), &net.initial_hidden(2, 3))
+            .forward_step(&inputs(&config, 5), &net.initial_hidden(2, 3))
             .unwrap();
         let agent_mask = Tensor::ones([2, 3], (Kind::Float, Device::Cpu));
         gate_classifier_loss(
@@ -1222,7 +1228,7 @@ mod tests {
     fn sequence_equals_chained_steps() {
         let (_vs, net) = build(9);
         let config = small_config();
-        let steps: Vec<StepInputs> = (0..3).map(|_| inputs(&config)).collect();
+        let steps: Vec<StepInputs> = (0..3).map(|t| inputs(&config, 100 + t)).collect();
         let stack = |f: fn(&StepInputs) -> &Tensor| {
             Tensor::stack(&steps.iter().map(f).collect::<Vec<_>>(), 0)
         };
@@ -1233,7 +1239,7 @@ mod tests {
             prev_done: stack(|s| &s.prev_done),
             comm_mask: stack(|s| &s.comm_mask),
         };
-        let h0 = Tensor::randn([2, 3, 7], (Kind::Float, Device::Cpu));
+        let h0 = randn(52, &[2, 3, 7]);
         let out = net.forward_sequence(&sequence, &h0).unwrap();
         assert_eq!(out.logits.size(), [3, 2, 3, 5]);
         assert_eq!(out.hidden.size(), [3, 2, 3, 7]);
@@ -1251,7 +1257,7 @@ mod tests {
     fn bad_input_shapes_and_kinds_are_named() {
         let (_vs, net) = build(10);
         let config = small_config();
-        let mut step = inputs(&config);
+        let mut step = inputs(&config, 6);
         step.comm_mask = Tensor::zeros([2, 3, 2], (Kind::Float, Device::Cpu));
         let message = net
             .forward_step(&step, &net.initial_hidden(2, 3))
@@ -1259,7 +1265,7 @@ mod tests {
             .to_string();
         assert!(message.contains("`comm_mask`"), "{message}");
 
-        let mut step = inputs(&config);
+        let mut step = inputs(&config, 7);
         step.prev_action = step.prev_action.to_kind(Kind::Float);
         let message = net
             .forward_step(&step, &net.initial_hidden(2, 3))
@@ -1271,7 +1277,7 @@ mod tests {
         );
 
         let message = net
-            .forward_step(&inputs(&config), &net.initial_hidden(2, 4))
+            .forward_step(&inputs(&config, 8), &net.initial_hidden(2, 4))
             .unwrap_err()
             .to_string();
         assert!(message.contains("`h`"), "{message}");
@@ -1286,8 +1292,8 @@ mod tests {
             .unwrap();
         let config = small_config();
         // Inputs are built on the CPU: forward_step moves them to the model's device.
-        let step = inputs(&config);
-        let h = Tensor::randn([2, 3, 7], (Kind::Float, Device::Cpu));
+        let step = inputs(&config, 9);
+        let h = randn(53, &[2, 3, 7]);
         let out = net.forward_step(&step, &h).unwrap();
         assert_eq!(out.logits.device(), device);
         out.value.sum(Kind::Float).backward();
