@@ -211,11 +211,18 @@ impl Default for PaperReward {
 ///   − rudder_weight   · |δ|/δ_max                 small cost of steering
 ///   − rudder_change_weight · |δc − δc_prev|/(2 δ_max)  cost of changing the rudder command
 ///   − near_miss_weight · Σ_j max(0, 1 − sep_j/near_miss_distance_m)
+///   − land_near_miss_weight · max_k max(0, 1 − gap_k/land_near_miss_distance_m)   (off by default)
 ///   − step_penalty
 ///   + goal_bonus on reaching the goal
 ///   − vessel_collision_penalty / obstacle_collision_penalty / out_of_area_penalty
 ///   − colregs_weight · Σ_j colregs violation toward vessel j   (off by default)
 /// ```
+///
+/// The land near miss is the counterpart of the vessel near miss for obstacles: `gap_k` is the
+/// distance from the vessel, after the step, to the edge of obstacle k widened by the vessel's
+/// obstacle clearance (the boundary whose crossing is a grounding). Only the nearest obstacle
+/// counts (the maximum, not a sum): a bank is many overlapping circles, and a sum would charge a
+/// vessel for how finely its bank is drawn.
 ///
 /// The COLREGs violation (Rules 13–17; `reward::colregs_violation`) toward a vessel within
 /// sensor range with which a risk of collision exists, classified by `risk::classify_geometry`
@@ -261,6 +268,16 @@ pub struct ShapedReward {
     /// Default 500 m.
     #[serde(default = "default_near_miss_distance_m")]
     pub near_miss_distance_m: f64,
+    /// Weight of the land near miss (the nearest obstacle within `land_near_miss_distance_m`
+    /// of its edge). Default 0 (off).
+    #[serde(default)]
+    pub land_near_miss_weight: f64,
+    /// Distance from an obstacle's edge (widened by the vessel's clearance) within which the land
+    /// near miss is charged. Default 150 m: half the narrowest passage of the high-risk maps
+    /// (400 m edge to edge, less the clearance on either side), so that the middle of every
+    /// passage is free.
+    #[serde(default = "default_land_near_miss_distance_m")]
+    pub land_near_miss_distance_m: f64,
     /// Default 0.01.
     #[serde(default = "default_step_penalty")]
     pub step_penalty: f64,
@@ -316,6 +333,9 @@ fn default_near_miss_weight() -> f64 {
 fn default_near_miss_distance_m() -> f64 {
     500.0
 }
+fn default_land_near_miss_distance_m() -> f64 {
+    150.0
+}
 fn default_step_penalty() -> f64 {
     0.01
 }
@@ -338,6 +358,8 @@ impl Default for ShapedReward {
             rudder_change_on: RudderChangeOn::Any,
             near_miss_weight: default_near_miss_weight(),
             near_miss_distance_m: default_near_miss_distance_m(),
+            land_near_miss_weight: 0.0,
+            land_near_miss_distance_m: default_land_near_miss_distance_m(),
             step_penalty: default_step_penalty(),
             goal_bonus: default_goal_bonus(),
             vessel_collision_penalty: default_collision_penalty(),
@@ -526,6 +548,10 @@ impl EnvConfig {
         let s = &self.reward.shaped;
         positive("reward.shaped.distance_scale_m", s.distance_scale_m)?;
         positive("reward.shaped.near_miss_distance_m", s.near_miss_distance_m)?;
+        positive(
+            "reward.shaped.land_near_miss_distance_m",
+            s.land_near_miss_distance_m,
+        )?;
         non_negative("reward.shaped.colregs_weight", s.colregs_weight)?;
         non_negative("reward.shaped.colregs_stand_on_m", s.colregs_stand_on_m)?;
         for (field, v) in [
@@ -535,6 +561,10 @@ impl EnvConfig {
             ("reward.shaped.rudder_weight", s.rudder_weight),
             ("reward.shaped.rudder_change_weight", s.rudder_change_weight),
             ("reward.shaped.near_miss_weight", s.near_miss_weight),
+            (
+                "reward.shaped.land_near_miss_weight",
+                s.land_near_miss_weight,
+            ),
             ("reward.shaped.step_penalty", s.step_penalty),
             ("reward.shaped.goal_bonus", s.goal_bonus),
             (

@@ -826,6 +826,9 @@ impl BatchEnv {
         );
         let rw_colregs = &mut rw.colregs[..n];
         let rw_change = &mut rw.command_change[..n];
+        let rw_land = &mut rw.land_near_miss[..n];
+        let land_weight = cfg.reward.shaped.land_near_miss_weight;
+        let land_d = cfg.reward.shaped.land_near_miss_distance_m;
         let colregs_weight = cfg.reward.shaped.colregs_weight;
         let change_weight = cfg.reward.shaped.rudder_change_weight;
         let stand_on_m = cfg.reward.shaped.colregs_stand_on_m;
@@ -1011,9 +1014,16 @@ impl BatchEnv {
                 rw_near[i] = slot.near_miss;
                 rw_colregs[i] = slot.colregs;
                 rw_change[i] = slot.command_change;
+                let land = if land_weight > 0.0 {
+                    land_near_miss(obstacles, slot.obstacle_clearance_m, x, y, land_d)
+                } else {
+                    0.0
+                };
+                rw_land[i] = land;
                 rw_term[i] = event_term[ev as usize]
                     - colregs_weight * slot.colregs
-                    - change_weight * slot.command_change;
+                    - change_weight * slot.command_change
+                    - land_weight * land;
                 rw_collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
         }
@@ -1460,6 +1470,8 @@ struct RewardBatch {
     colregs: Vec<f64>,
     /// The step's rudder command change (for the scalar fix-up; `term` holds its share).
     command_change: Vec<f64>,
+    /// The step's land near miss (for the scalar fix-up; `term` holds its share).
+    land_near_miss: Vec<f64>,
     /// `event_term` of the step's event.
     term: Vec<f64>,
     /// All ones for collision events (vessel, obstacle, out of area).
@@ -1490,6 +1502,7 @@ impl RewardBatch {
             near_miss: v(0.0),
             colregs: v(0.0),
             command_change: v(0.0),
+            land_near_miss: v(0.0),
             term: v(0.0),
             collision: vec![0; n],
             goal_d: v(0.0),
@@ -1548,6 +1561,7 @@ impl RewardBatch {
             near_miss_sum: self.near_miss[i],
             colregs_sum: self.colregs[i],
             command_change: self.command_change[i],
+            land_near_miss: self.land_near_miss[i],
             event: ev,
         };
         step_reward_scaled(cfg, inv_scale, &inputs)
@@ -1809,6 +1823,32 @@ fn clamp_f32(x: f64, lo: f64, hi: f64) -> f32 {
     let v = if x < lo { lo } else { x };
     let v = if v > hi { hi } else { v };
     v as f32
+}
+
+/// The land near miss of a vessel at (x, y) (`ShapedReward`): over the obstacles, the largest
+/// max(0, 1 − gap / `distance_m`), gap the distance to the obstacle's edge widened by the
+/// vessel's `clearance_m`. 0 where no obstacle is that close; 1 on the boundary or inside it.
+#[inline]
+fn land_near_miss(
+    obstacles: &[[f64; 3]],
+    clearance_m: f64,
+    x: f64,
+    y: f64,
+    distance_m: f64,
+) -> f64 {
+    let mut nearest = 0.0f64;
+    for o in obstacles {
+        let r = o[2] + clearance_m;
+        let (sx, sy) = (x - o[0], y - o[1]);
+        let reach = r + distance_m;
+        let d2 = sx * sx + sy * sy;
+        if d2 >= reach * reach {
+            continue;
+        }
+        let gap = (d2.sqrt() - r).max(0.0);
+        nearest = nearest.max(1.0 - gap / distance_m);
+    }
+    nearest
 }
 
 /// The change of the rudder command that `reward.shaped.rudder_change_weight` charges, per
@@ -2295,6 +2335,77 @@ mod tests {
         assert_eq!(rewards(1.0, &straight), rewards(0.0, &straight));
     }
 
+    /// The land near miss: a keep-course vessel passing 250 m abeam of a round island is charged,
+    /// per step, the weight times max(0, 1 − gap/150 m) (the default distance), gap its distance to the island's edge
+    /// widened by its clearance, computed here from its positions; nothing while it is far.
+    #[test]
+    fn the_land_near_miss_charges_the_gap_to_the_nearest_obstacle() {
+        let s = scenario(
+            vec![vessel(
+                "A",
+                Controller::KeepCourse,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                4000.0,
+            )],
+            vec![Obstacle {
+                name: Some("island".into()),
+                x_m: 250.0,
+                y_m: 2000.0,
+                radius_m: 100.0,
+            }],
+        );
+        let run = |weight: f64| -> (Vec<f64>, Vec<f64>) {
+            let mut config = EnvConfig::default();
+            config.reward.shaped.land_near_miss_weight = weight;
+            let clearance = 0.5 * config.vessel_type("coastal").unwrap().length_m;
+            let mut env = BatchEnv::new(config, 1, 1, s.clone()).unwrap();
+            let mut out = env.new_output();
+            let (mut rewards, mut expected) = (vec![], vec![]);
+            for _ in 0..100 {
+                env.step(&[0], &mut out, None).unwrap();
+                let v = env.vessel(0, 0);
+                let gap = ((v.x_m - 250.0).hypot(v.y_m - 2000.0) - 100.0 - clearance).max(0.0);
+                rewards.push(f64::from(out.reward[0]));
+                expected.push((1.0 - gap / 150.0).max(0.0));
+            }
+            (rewards, expected)
+        };
+        let (with, expected) = run(0.5);
+        let (without, _) = run(0.0);
+        assert!(
+            expected[0] == 0.0 && expected.iter().any(|&e| e > 0.2),
+            "{expected:?}"
+        );
+        for (k, ((w, o), e)) in with.iter().zip(&without).zip(&expected).enumerate() {
+            assert!((o - w - 0.5 * e).abs() < 1e-5, "step {k}: {w} {o} {e}");
+        }
+    }
+
+    /// Only the nearest obstacle counts, so a bank drawn with more circles costs no more.
+    #[test]
+    fn the_land_near_miss_takes_the_nearest_obstacle_only() {
+        let one = [[0.0, 0.0, 100.0]];
+        let two = [[0.0, 0.0, 100.0], [0.0, 10.0, 100.0]];
+        // 250 m from the centre, 100 m radius, 50 m clearance: gap 100 m of 200 m.
+        assert!((land_near_miss(&one, 50.0, 250.0, 0.0, 200.0) - 0.5).abs() < 1e-12);
+        assert_eq!(
+            land_near_miss(&two, 50.0, 250.0, 0.0, 200.0),
+            land_near_miss(&one, 50.0, 250.0, 0.0, 200.0).max(land_near_miss(
+                &two[1..],
+                50.0,
+                250.0,
+                0.0,
+                200.0
+            ))
+        );
+        assert_eq!(land_near_miss(&one, 50.0, 400.0, 0.0, 200.0), 0.0);
+        assert_eq!(land_near_miss(&one, 50.0, 120.0, 0.0, 200.0), 1.0);
+        assert_eq!(land_near_miss(&[], 50.0, 0.0, 0.0, 200.0), 0.0);
+    }
+
     /// `rudder_change_on = "reversal"`: a dither through midships (15° port, 0, 15° starboard,
     /// 0, ...) pays 30/70 of the weight at every swing to the other side and nothing at the
     /// steps to midships; putting the rudder over to one side and back (a course correction)
@@ -2364,6 +2475,7 @@ mod tests {
             cfg.shaped.heading_weight = heading_weight;
             cfg.shaped.colregs_weight = 0.3;
             cfg.shaped.rudder_change_weight = 0.05;
+            cfg.shaped.land_near_miss_weight = 0.1;
             let n = 37;
             let mut batch = RewardBatch::new(n, &cfg);
             let mut slots = vec![Slot::empty(); n];
@@ -2386,9 +2498,11 @@ mod tests {
                 batch.near_miss[i] = next().abs();
                 batch.colregs[i] = if i % 3 == 0 { next().abs() } else { 0.0 };
                 batch.command_change[i] = next().abs();
+                batch.land_near_miss[i] = if i % 4 == 1 { next().abs() } else { 0.0 };
                 batch.term[i] = batch.event_term[ev as usize]
                     - cfg.shaped.colregs_weight * batch.colregs[i]
-                    - cfg.shaped.rudder_change_weight * batch.command_change[i];
+                    - cfg.shaped.rudder_change_weight * batch.command_change[i]
+                    - cfg.shaped.land_near_miss_weight * batch.land_near_miss[i];
                 batch.collision[i] = if ev.is_collision() { u64::MAX } else { 0 };
             }
             batch.compute(&cfg, &slots);
@@ -2411,6 +2525,7 @@ mod tests {
                     near_miss_sum: batch.near_miss[i],
                     colregs_sum: batch.colregs[i],
                     command_change: batch.command_change[i],
+                    land_near_miss: batch.land_near_miss[i],
                     event: ev,
                 };
                 assert_eq!(

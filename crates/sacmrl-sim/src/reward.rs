@@ -10,6 +10,7 @@
 //! | obstacle collision | R(obst) = −λ_collision (7, 8); leaving the area counts as one | −obstacle / out_of_area penalty |
 //! | goal reached | — (the episode just ends) | +goal_bonus |
 //! | near miss | — | −near_miss_weight·Σ max(0, 1 − sep/near_miss_distance) |
+//! | land near miss | — | −land_near_miss_weight·max_k max(0, 1 − gap_k/land_near_miss_distance) (default 0) |
 //! | rudder, time | — | −rudder_weight·\|δ\|/δ_max − step_penalty |
 //! | rudder command change | — | −rudder_change_weight·\|δc − δc_prev\|/(2 δ_max) (default 0) |
 //!
@@ -58,6 +59,10 @@ pub struct RewardInputs {
     pub colregs_sum: f64,
     /// |δc − δc_prev| / (2 δ_max): the change of the rudder command from the previous step.
     pub command_change: f64,
+    /// max over the obstacles of max(0, 1 − gap / land_near_miss_distance_m), gap the distance
+    /// to the obstacle's edge widened by the vessel's clearance (0 unless
+    /// `land_near_miss_weight` > 0).
+    pub land_near_miss: f64,
     pub event: StepEvent,
 }
 
@@ -124,7 +129,8 @@ pub(crate) fn step_reward_scaled(
                     - s.rudder_weight * i.rudder_fraction
                     - s.near_miss_weight * i.near_miss_sum
                     - s.step_penalty;
-            // The event, COLREGs and command-change terms in one addend, as the batch computes them.
+            // The event, COLREGs, command-change and land terms in one addend, as the batch
+            // computes them.
             r += match i.event {
                 StepEvent::None => 0.0,
                 StepEvent::GoalReached => s.goal_bonus,
@@ -132,7 +138,8 @@ pub(crate) fn step_reward_scaled(
                 StepEvent::ObstacleCollision => -s.obstacle_collision_penalty,
                 StepEvent::OutOfArea => -s.out_of_area_penalty,
             } - s.colregs_weight * i.colregs_sum
-                - s.rudder_change_weight * i.command_change;
+                - s.rudder_change_weight * i.command_change
+                - s.land_near_miss_weight * i.land_near_miss;
             r
         }
     }
@@ -152,6 +159,7 @@ mod tests {
             near_miss_sum: 0.25,
             colregs_sum: 0.0,
             command_change: 0.0,
+            land_near_miss: 0.0,
             event,
         }
     }
@@ -251,6 +259,8 @@ mod tests {
             rudder_change_on: crate::config::RudderChangeOn::Any,
             near_miss_weight: 0.0,
             near_miss_distance_m: 500.0,
+            land_near_miss_weight: 0.0,
+            land_near_miss_distance_m: 200.0,
             step_penalty: 0.0,
             goal_bonus: 0.0,
             vessel_collision_penalty: 0.0,
@@ -334,6 +344,20 @@ mod tests {
                 &i
             ),
             -0.025
+        ));
+        // land near miss: −0.2 · 0.75 = −0.15
+        assert!(close(
+            step_reward(
+                &cfg(ShapedReward {
+                    land_near_miss_weight: 0.2,
+                    ..zero.clone()
+                }),
+                &RewardInputs {
+                    land_near_miss: 0.75,
+                    ..i
+                }
+            ),
+            -0.15
         ));
         // step penalty
         assert!(close(
