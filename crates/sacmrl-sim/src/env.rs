@@ -1914,6 +1914,28 @@ mod tests {
         Arc::new(s)
     }
 
+    /// One keep-course vessel from the origin heading north to (0, 4000) and one named round
+    /// obstacle.
+    fn northbound_past(name: &str, x_m: f64, y_m: f64, radius_m: f64) -> Arc<Scenario> {
+        scenario(
+            vec![vessel(
+                "A",
+                Controller::KeepCourse,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                4000.0,
+            )],
+            vec![Obstacle {
+                name: Some(name.into()),
+                x_m,
+                y_m,
+                radius_m,
+            }],
+        )
+    }
+
     fn run_to_end(env: &mut BatchEnv, action: u8) -> EpisodeSummary {
         let mut out = env.new_output();
         let actions = vec![action; env.n_envs() * env.max_vessels()];
@@ -1986,23 +2008,7 @@ mod tests {
     /// i.e. during step 25.
     #[test]
     fn obstacle_collision_at_the_hand_computed_step() {
-        let s = scenario(
-            vec![vessel(
-                "A",
-                Controller::KeepCourse,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                4000.0,
-            )],
-            vec![Obstacle {
-                name: Some("rock".into()),
-                x_m: 0.0,
-                y_m: 1000.0,
-                radius_m: 200.0,
-            }],
-        );
+        let s = northbound_past("rock", 0.0, 1000.0, 200.0);
         let mut env = BatchEnv::new(EnvConfig::default(), 1, 1, s).unwrap();
         let sum = run_to_end(&mut env, 0);
         assert_eq!(sum.steps, 25);
@@ -2336,27 +2342,12 @@ mod tests {
     }
 
     /// The land near miss: a keep-course vessel passing 250 m abeam of a round island is charged,
-    /// per step, the weight times max(0, 1 − gap/150 m) (the default distance), gap its distance to the island's edge
-    /// widened by its clearance, computed here from its positions; nothing while it is far.
+    /// per step, the weight times max(0, 1 − gap/150 m) (the default distance), gap its
+    /// distance to the island's edge widened by its clearance, computed here from its
+    /// positions; nothing while it is far.
     #[test]
     fn the_land_near_miss_charges_the_gap_to_the_nearest_obstacle() {
-        let s = scenario(
-            vec![vessel(
-                "A",
-                Controller::KeepCourse,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                4000.0,
-            )],
-            vec![Obstacle {
-                name: Some("island".into()),
-                x_m: 250.0,
-                y_m: 2000.0,
-                radius_m: 100.0,
-            }],
-        );
+        let s = northbound_past("island", 250.0, 2000.0, 100.0);
         let run = |weight: f64| -> (Vec<f64>, Vec<f64>) {
             let mut config = EnvConfig::default();
             config.reward.shaped.land_near_miss_weight = weight;
