@@ -31,6 +31,8 @@ WORKDIR /src
 COPY . .
 # .cargo/config.toml points LIBTORCH at ./.libtorch, as scripts/setup.sh does on a host.
 # The `image` profile is release without LTO: most of a learner's time is in libtorch anyway.
+# The no-libtorch check reads only the library names in ldd's first column: the load addresses
+# are random hex, and one that contains "c10" once failed the build.
 ARG CARGO_PROFILE=image
 RUN ln -sfn /opt/libtorch .libtorch \
  && cargo build --locked --profile "${CARGO_PROFILE}" \
@@ -45,7 +47,7 @@ RUN ln -sfn /opt/libtorch .libtorch \
       if LD_LIBRARY_PATH=/out/libtorch ldd "$bin" | grep 'not found'; then echo "$bin: missing libraries" >&2; exit 1; fi; \
     done \
  && for bin in sacmrl-rollout-worker sacmrl-scheduler; do \
-      if ldd "/out/bin/$bin" | grep -E 'torch|c10'; then echo "$bin links libtorch" >&2; exit 1; fi; \
+      if ldd "/out/bin/$bin" | awk '{print $1}' | grep -E '^lib(torch|c10)'; then echo "$bin links libtorch" >&2; exit 1; fi; \
     done \
  && ls -la /out/bin /out/libtorch \
  && rm -rf target

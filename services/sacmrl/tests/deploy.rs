@@ -202,6 +202,54 @@ fn dockerfile_defaults_parse_and_use_the_default_ports() {
             "the {stage} image must not carry libtorch"
         );
     }
+    no_libtorch_check_reads_library_names(&text);
+}
+
+/// The build's "links no libtorch" check, run on `ldd` output: it must find a libtorch or c10
+/// library, linked or missing, and must not take a load address for one (addresses are random
+/// hex, and `0x00007f189dcc1000` contains "c10": that failed a CI build once).
+fn no_libtorch_check_reads_library_names(dockerfile: &str) {
+    let line = dockerfile
+        .lines()
+        .find(|l| l.contains("links libtorch"))
+        .expect("sacmrl.Dockerfile has no no-libtorch check");
+    let filter = line
+        .split_once(r#"ldd "/out/bin/$bin" |"#)
+        .and_then(|(_, rest)| rest.split_once("; then"))
+        .map(|(filter, _)| filter.trim())
+        .expect("the no-libtorch check is `if ldd \"/out/bin/$bin\" | FILTER; then`");
+    let matches = |ldd_output: &str| {
+        use std::io::Write;
+        let mut child = std::process::Command::new("sh")
+            .args(["-c", filter])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(ldd_output.as_bytes())
+            .unwrap();
+        child.wait().unwrap().success()
+    };
+    let clean = "\tlinux-vdso.so.1 (0x00007ffd3c10e000)\n\
+                 \tlibgcc_s.so.1 => /lib/x86_64-linux-gnu/libgcc_s.so.1 (0x00007f189dcc1000)\n\
+                 \tlibc.so.6 => /lib/x86_64-linux-gnu/libc.so.6 (0x00007f189c100000)\n";
+    assert!(
+        !matches(clean),
+        "the check takes a load address for libc10: {filter}"
+    );
+    for linked in [
+        "\tlibtorch_cpu.so => /opt/libtorch/lib/libtorch_cpu.so (0x00007f0000000000)\n",
+        "\tlibc10.so => not found\n",
+    ] {
+        assert!(
+            matches(&format!("{clean}{linked}")),
+            "the check misses {linked:?}"
+        );
+    }
 }
 
 // ------------------------------------------------------------------------------------------
