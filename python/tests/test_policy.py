@@ -12,7 +12,7 @@ from sacmrl.policy import RustPolicy, act
 torch = pytest.importorskip("torch")
 from sacmrl.policy import load  # noqa: E402
 
-POLICIES = ["policies/default", "policies/sacmrl"]
+POLICIES = ["policies/default", "policies/sacmrl", "policies/sacmrl-ts-land"]
 
 
 def random_inputs(policy, rng, b=100, v=3):

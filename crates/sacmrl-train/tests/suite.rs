@@ -225,29 +225,42 @@ fn a_quick_suite_writes_parseable_json_and_markdown() {
     }
 }
 
-/// The meta-trained policy shipped in `policies/sacmrl` (see `policies/README.md`) loads with
-/// its training env and steers straight for its goal in empty sea (seeded sampling as in
-/// training; mean path-length ratio ≤ 1.05, every map reached): a policy that reacts to its
-/// situation rather than turning by habit. The single-task `policies/default` does not (1.10:
-/// it makes its trained starboard turn with no target in sight); acting greedily the
-/// `sacmrl` policy gives 1.045 and leaves the area on 2 of the 24 maps
-/// (`docs/results/policy-quality.md`).
-#[test]
-fn the_shipped_sacmrl_policy_steers_straight_for_its_goal_in_empty_sea() {
+/// A shipped policy (see `policies/README.md`), loaded with its training env, in empty sea:
+/// every map reached, mean path-length ratio ≤ 1.05 (a policy that steers for its goal rather
+/// than turning by habit).
+fn shipped_policy_steers_straight_in_empty_sea(name: &str, selection: ActionSelection) {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .and_then(std::path::Path::parent)
         .expect("crates/<name> lives two levels down")
-        .join("policies/sacmrl");
+        .join("policies")
+        .join(name);
     let policy = sacmrl_train::CheckpointPolicy::load(&dir).unwrap();
     let e = SuiteEntry {
-        label: "sacmrl".into(),
-        controller: policy.controller(ActionSelection::Sample),
+        label: name.into(),
+        controller: policy.controller(selection),
         env: policy.env(),
         checkpoint: Some(dir.display().to_string()),
     };
     let r = run_family(&full(Family::EmptySea), &e, &ComplianceRules::default(), 0).unwrap();
-    assert_eq!(r.metrics.success_rate, 1.0, "{:?}", r.metrics);
+    assert_eq!(r.metrics.success_rate, 1.0, "{name}: {:?}", r.metrics);
     let mean = r.metrics.path_length_ratio.unwrap();
-    assert!(mean <= 1.05, "{:?}", r.metrics);
+    assert!(mean <= 1.05, "{name}: {:?}", r.metrics);
+}
+
+/// The meta-trained `policies/sacmrl`, sampling as in training (seeded): ratio 1.023. The
+/// single-task `policies/default` does not pass (1.10: it makes its trained starboard turn with
+/// no target in sight); acting greedily `policies/sacmrl` gives 1.045 and leaves the area on 2
+/// of the 24 maps (`docs/results/policy-quality.md`).
+#[test]
+fn the_shipped_sacmrl_policy_steers_straight_for_its_goal_in_empty_sea() {
+    shipped_policy_steers_straight_in_empty_sea("sacmrl", ActionSelection::Sample);
+}
+
+/// `policies/sacmrl-ts-land` passes both as trained (sampled, ratio 1.020) and greedy, the
+/// deployment mode (1.025, every map reached).
+#[test]
+fn the_shipped_sacmrl_ts_land_policy_steers_straight_sampled_and_greedy() {
+    shipped_policy_steers_straight_in_empty_sea("sacmrl-ts-land", ActionSelection::Sample);
+    shipped_policy_steers_straight_in_empty_sea("sacmrl-ts-land", ActionSelection::Greedy);
 }
