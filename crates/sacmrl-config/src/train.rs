@@ -84,6 +84,13 @@ pub struct RunSection {
     /// Write a checkpoint every this many updates (and always at the end). Default 25.
     #[serde(default = "default_checkpoint_every")]
     pub checkpoint_every_updates: u64,
+    /// Start from the policy weights of this run directory, checkpoint directory or policy file
+    /// (`sacmrl finetune`, meta-testing) instead of a fresh initialisation: the network only,
+    /// with a fresh optimiser, counters and task sampler. Its model and observation must equal
+    /// this config's. Relative to the working directory. Default: none (a fresh network). A
+    /// resumed run continues from its own checkpoint and does not read it again.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<std::path::PathBuf>,
 }
 
 fn default_updates() -> u64 {
@@ -103,6 +110,7 @@ impl Default for RunSection {
             workers: 0,
             queue_capacity: default_queue_capacity(),
             checkpoint_every_updates: default_checkpoint_every(),
+            init_from: None,
         }
     }
 }

@@ -530,6 +530,13 @@ impl Learner {
         Ok(self.net.export_weights(self.policy_version)?)
     }
 
+    /// Overwrites the network's parameters with `weights` (fine-tuning from another run's
+    /// policy): the optimiser moments, counters and policy version stay as they are, so a fresh
+    /// learner starts its own run from them. Nothing changes unless the model configs match.
+    pub fn load_policy_weights(&mut self, weights: &PolicyWeights) -> Result<(), LearnerError> {
+        Ok(self.net.load_weights(weights)?)
+    }
+
     /// How many versions the oldest behaviour policy of a meta-rollout lags the learner.
     pub fn policy_lag(&self, m: &MetaRollout) -> u64 {
         let oldest = m.chunks.iter().map(|c| c.policy_version).min().unwrap_or(0);

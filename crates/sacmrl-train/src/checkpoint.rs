@@ -586,6 +586,9 @@ pub fn restore(
     }
     .unzip();
     let Some(dir) = dir else {
+        if let Some(source) = &config.run.init_from {
+            init_from(&mut learner, config, source)?;
+        }
         return Ok(Restored {
             learner,
             manifest: Manifest::fresh(config.seed),
@@ -611,6 +614,42 @@ pub fn restore(
         scheduler_state,
         resumed_from: Some(dir),
     })
+}
+
+/// `run.init_from`: the policy weights of `source` (a run or checkpoint directory, or a policy
+/// file) into a fresh learner. Where `source` carries its training config, the model and the
+/// observation must equal `config`'s (the same network reading the same features); a bare
+/// policy file is checked on its model config alone.
+fn init_from(learner: &mut Learner, config: &TrainConfig, source: &Path) -> Result<(), TrainError> {
+    let weights = read_weights(source).map_err(|e| {
+        checkpoint_err(
+            source,
+            format!("run.init_from: no policy weights to start from ({e})"),
+        )
+    })?;
+    if !source.is_file() {
+        let saved = read_config(source)?;
+        for (section, same) in [
+            ("model", saved.model == config.model),
+            (
+                "env.observation",
+                saved.env.observation == config.env.observation,
+            ),
+        ] {
+            if !same {
+                return Err(checkpoint_err(
+                    source,
+                    format!(
+                        "run.init_from: its [{section}] differs from this config's; base the \
+                         fine-tuning config on the config it was trained with"
+                    ),
+                ));
+            }
+        }
+    }
+    learner
+        .load_policy_weights(&weights)
+        .map_err(|e| checkpoint_err(source, format!("run.init_from: {e}")))
 }
 
 /// The resume rule on configs: equal apart from `run.updates` (and `run.workers`).

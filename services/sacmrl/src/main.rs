@@ -41,6 +41,9 @@ enum Command {
     Scenario(scenario_cmd::ScenarioCommand),
     /// Train a policy (SACMRL or an ablation, per config) and evaluate it.
     Train(train_cmd::TrainArgs),
+    /// Meta-testing: continue a trained policy on another config's tasks (e.g. Water Area B)
+    /// for a number of episodes, with a fresh optimiser and sampler and the same logging.
+    Finetune(train_cmd::FinetuneArgs),
     /// Evaluate a policy or a scripted controller on fixed or random maps; `eval suite` runs
     /// every evaluation family for several controllers side by side.
     Eval(train_cmd::EvalArgs),
@@ -77,6 +80,7 @@ fn main() -> ExitCode {
         Command::Simulate(args) => simulate::run(args),
         Command::Scenario(cmd) => scenario_cmd::run(cmd),
         Command::Train(args) => train_cmd::run_train(args),
+        Command::Finetune(args) => train_cmd::run_finetune(args),
         Command::Eval(args) => train_cmd::run_eval(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Export(args) => export::run(args),

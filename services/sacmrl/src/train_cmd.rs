@@ -180,7 +180,60 @@ pub fn print_report(r: &EvalReport) {
     );
 }
 
+#[derive(Debug, Args)]
+pub struct FinetuneArgs {
+    /// The policy to start from: a run or checkpoint directory, or a policy file (its weights
+    /// only; the optimiser, counters and task sampler start fresh). Its model and observation
+    /// must equal those of --config.
+    #[arg(long, required_unless_present = "resume")]
+    pub checkpoint: Option<PathBuf>,
+    /// Episodes to fine-tune for (the paper's meta-testing: 4000); sets run.updates to
+    /// episodes / (learner.meta_rollouts_per_update × task.episodes_per_task), rounded up.
+    #[arg(long, conflicts_with_all = ["updates", "resume"])]
+    pub episodes: Option<u64>,
+    #[command(flatten)]
+    pub train: TrainArgs,
+}
+
+/// `sacmrl finetune`: `sacmrl train` with `run.init_from` set to the checkpoint, so the run
+/// starts from its policy (written to the run's config, so `--resume` continues a fine-tuning).
+pub fn run_finetune(args: FinetuneArgs) -> Result<()> {
+    let FinetuneArgs {
+        checkpoint,
+        episodes,
+        train: args,
+    } = args;
+    if args.resume.is_some() {
+        if checkpoint.is_some() {
+            bail!(
+                "--resume continues a fine-tuning from its own checkpoint: leave out --checkpoint"
+            );
+        }
+        return run_train(args);
+    }
+    let mut config = train_config(&args)?;
+    let source = checkpoint.expect("clap requires --checkpoint without --resume");
+    let source = source
+        .canonicalize()
+        .with_context(|| format!("--checkpoint `{}`", source.display()))?;
+    config.run.init_from = Some(source);
+    if let Some(n) = episodes {
+        let per_update = config.learner.meta_rollouts_per_update as u64
+            * u64::from(config.task.episodes_per_task);
+        config.run.updates = n.div_ceil(per_update).max(1);
+    }
+    config.validate()?;
+    run_config(config, &args)
+}
+
 pub fn run_train(args: TrainArgs) -> Result<()> {
+    let config = train_config(&args)?;
+    run_config(config, &args)
+}
+
+/// The config of `sacmrl train`: the file's or the resumed checkpoint's, with the flags'
+/// overrides.
+fn train_config(args: &TrainArgs) -> Result<TrainConfig> {
     let mut config = match (&args.resume, &args.config) {
         (Some(r), _) => checkpoint_config(r)
             .with_context(|| format!("reading the config of checkpoint `{}`", r.display()))?,
@@ -202,8 +255,12 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     if let Some(w) = args.workers {
         config.run.workers = w;
     }
+    Ok(config)
+}
+
+fn run_config(config: TrainConfig, args: &TrainArgs) -> Result<()> {
     let checkpoint_dir = if args.in_process {
-        train_in_process(&config, &args)?
+        train_in_process(&config, args)?
     } else {
         if let Some(r) = &args.resume
             && r.canonicalize().ok() != args.out.canonicalize().ok()

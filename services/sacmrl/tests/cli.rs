@@ -483,3 +483,66 @@ torch_threads = 1
         2
     );
 }
+
+/// `sacmrl finetune` from the shipped crossing policy on its own task: the episodes set the
+/// updates, the run's config records where it started, and it starts where that policy is
+/// (every vessel home from the first update, where a fresh network of the same seed reaches
+/// none: `docs/training.md`, "Fine-tuning (meta-testing)").
+#[test]
+fn finetune_starts_from_the_given_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ft");
+    let o = sacmrl(&[
+        "finetune",
+        "--checkpoint",
+        "policies/default",
+        "--config",
+        "configs/train.toml",
+        "--episodes",
+        "20",
+        "--out",
+        out.to_str().unwrap(),
+        "--in-process",
+        "--no-eval",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("training.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
+    // 20 episodes at 16 meta-rollouts × K = 1 per update: 2 updates (rounded up).
+    assert_eq!(rows.len(), 1 + 2, "{csv}");
+    let success = rows[0].iter().position(|c| *c == "success_rate").unwrap();
+    let first: f64 = rows[1][success].parse().unwrap();
+    assert!(first >= 0.9, "success {first} at the first update: {csv}");
+    let resolved = std::fs::read_to_string(out.join("config.resolved.toml")).unwrap();
+    let source = repo_root().join("policies/default").canonicalize().unwrap();
+    assert!(
+        resolved.contains(&format!("init_from = \"{}\"", source.display())),
+        "{resolved}"
+    );
+    // --checkpoint and --resume together are refused; a source of another network too.
+    let o = sacmrl(&[
+        "finetune",
+        "--checkpoint",
+        "policies/default",
+        "--resume",
+        out.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--in-process",
+    ]);
+    assert!(!o.status.success());
+    let o = sacmrl(&[
+        "finetune",
+        "--checkpoint",
+        "policies/sacmrl",
+        "--config",
+        "configs/train.toml",
+        "--out",
+        tmp.path().join("bad").to_str().unwrap(),
+        "--in-process",
+        "--no-eval",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("run.init_from"), "{err}");
+}
