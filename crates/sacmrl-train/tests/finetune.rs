@@ -92,8 +92,7 @@ fn a_source_with_another_network_or_observation_is_refused() {
     wider.model.gru_hidden += 8;
     let mut more_rays = small_config(1, 1);
     more_rays.env.observation.land_rays += 4;
-    for (config, section) in [(wider, "[model]"), (more_rays, "[env.observation]")] {
-        let mut config = config;
+    for (mut config, section) in [(wider, "[model]"), (more_rays, "[env.observation]")] {
         config.validate().unwrap();
         config.run.init_from = Some(source_dir.clone());
         let err = checkpoint::restore(&config, &dir.path().join("tuned"), Resume::Never)

@@ -41,8 +41,8 @@ enum Command {
     Scenario(scenario_cmd::ScenarioCommand),
     /// Train a policy (SACMRL or an ablation, per config) and evaluate it.
     Train(train_cmd::TrainArgs),
-    /// Meta-testing: continue a trained policy on another config's tasks (e.g. Water Area B)
-    /// for a number of episodes, with a fresh optimiser and sampler and the same logging.
+    /// Meta-testing: continue a trained policy on another config's tasks for a number of
+    /// episodes, with a fresh optimiser and sampler and the same logging.
     Finetune(train_cmd::FinetuneArgs),
     /// Evaluate a policy or a scripted controller on fixed or random maps; `eval suite` runs
     /// every evaluation family for several controllers side by side.

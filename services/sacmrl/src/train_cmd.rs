@@ -185,7 +185,7 @@ pub struct FinetuneArgs {
     /// The policy to start from: a run or checkpoint directory, or a policy file (its weights
     /// only; the optimiser, counters and task sampler start fresh). Its model and observation
     /// must equal those of --config.
-    #[arg(long, required_unless_present = "resume")]
+    #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
     pub checkpoint: Option<PathBuf>,
     /// Episodes to fine-tune for (the paper's meta-testing: 4000); sets run.updates to
     /// episodes / (learner.meta_rollouts_per_update × task.episodes_per_task), rounded up.
@@ -204,11 +204,8 @@ pub fn run_finetune(args: FinetuneArgs) -> Result<()> {
         train: args,
     } = args;
     if args.resume.is_some() {
-        if checkpoint.is_some() {
-            bail!(
-                "--resume continues a fine-tuning from its own checkpoint: leave out --checkpoint"
-            );
-        }
+        // A resumed fine-tuning reads `run.init_from` from its own config (clap refuses
+        // --checkpoint beside --resume).
         return run_train(args);
     }
     let mut config = train_config(&args)?;
