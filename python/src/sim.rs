@@ -27,7 +27,7 @@ use crate::value_error;
 /// The embedded default training config (`configs/train.toml`): the crossing task.
 pub const TRAIN_CONFIG_TOML: &str = include_str!("../../configs/train.toml");
 /// The fixed test map of the paper (`configs/scenarios/water-area-b.toml`).
-pub const WATER_AREA_B_TOML: &str = include_str!("../../configs/scenarios/water-area-b.toml");
+pub const WATER_AREA_B_TOML: &str = sacmrl_sim::generators::water_area_b::SCENARIO_TOML;
 
 /// Autoreset of `Sim::step`: none (episodes stay over until `reset`), Gymnasium's next-step
 /// mode (the step after an episode's last one resets it) or same-step mode (the last step

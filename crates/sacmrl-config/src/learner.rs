@@ -126,6 +126,11 @@ pub struct LearnerConfig {
     /// oversubscribed threads made two concurrent runs on 2 cores about 5× slower here.
     #[serde(default)]
     pub torch_threads: usize,
+    /// How each batch improves the policy: PPO's clipped surrogate with Adam, `epochs` passes
+    /// (`kind = "ppo"`, the default and the method's inner loop), or TRPO's natural-gradient
+    /// step in a KL trust region (`kind = "trpo"`, the baseline of the paper's comparisons).
+    #[serde(default, skip_serializing_if = "PolicyUpdate::is_ppo")]
+    pub policy_update: PolicyUpdate,
     /// Updates in a row whose loss, gradient or new weights were not finite after which
     /// training stops with an error (each such update is skipped: the learner keeps its last
     /// good weights and optimiser state, and the batch is dropped). ≥ 1. Default 5.
@@ -174,6 +179,78 @@ fn default_max_non_finite_updates() -> u32 {
 }
 fn default_device() -> DeviceChoice {
     DeviceChoice::Auto
+}
+
+/// How the learner improves the policy on each batch (`[learner] policy_update`).
+///
+/// TRPO (Schulman et al. 2015) maximises the importance-weighted surrogate
+/// E[π(a|s)/μ(a|s) · A] in one step along the natural gradient F⁻¹g, with F the Fisher matrix
+/// of the policy (the Hessian of the mean KL divergence from the batch's policy), solved by
+/// conjugate gradient with Fisher-vector products, scaled to the KL radius `max_kl` and
+/// accepted by a backtracking line search that requires the surrogate to improve and the KL
+/// to stay within 1.5 × `max_kl`. The trust region covers every parameter the policy's logits
+/// depend on (encoder, attention, GRU, actor head); the critic head and the communication
+/// gate are trained by Adam on their own losses for `epochs` passes, the critic on the shared
+/// trunk's features without moving them (the trunk is the policy's). In TOML:
+/// `policy_update = { kind = "trpo", max_kl = 0.01 }`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum PolicyUpdate {
+    #[default]
+    Ppo,
+    Trpo {
+        /// δ: the trust region's radius in mean KL(μ ‖ π) per acting step, > 0. Default 0.01.
+        #[serde(default = "default_trpo_max_kl")]
+        max_kl: f64,
+        /// Conjugate-gradient iterations for F⁻¹g, ≥ 1. Default 10.
+        #[serde(default = "default_trpo_cg_iters")]
+        cg_iters: usize,
+        /// λ added to F (F + λI) for a well-posed solve, ≥ 0. Default 0.1.
+        #[serde(default = "default_trpo_cg_damping")]
+        cg_damping: f64,
+        /// Halvings of the step the line search tries before it keeps the old policy, ≥ 1.
+        /// Default 10.
+        #[serde(default = "default_trpo_line_search_steps")]
+        line_search_steps: usize,
+        /// Share of the batch's minibatches (every k-th, at least one) the Fisher-vector
+        /// products are computed on, in (0, 1]: the usual subsampling that makes the solve
+        /// cheap. Default 0.25.
+        #[serde(default = "default_trpo_fisher_share")]
+        fisher_share: f64,
+    },
+}
+
+fn default_trpo_max_kl() -> f64 {
+    0.01
+}
+fn default_trpo_cg_iters() -> usize {
+    10
+}
+fn default_trpo_cg_damping() -> f64 {
+    0.1
+}
+fn default_trpo_line_search_steps() -> usize {
+    10
+}
+fn default_trpo_fisher_share() -> f64 {
+    0.25
+}
+
+impl PolicyUpdate {
+    /// TRPO with every setting at its default.
+    pub fn trpo() -> Self {
+        Self::Trpo {
+            max_kl: default_trpo_max_kl(),
+            cg_iters: default_trpo_cg_iters(),
+            cg_damping: default_trpo_cg_damping(),
+            line_search_steps: default_trpo_line_search_steps(),
+            fisher_share: default_trpo_fisher_share(),
+        }
+    }
+
+    pub fn is_ppo(&self) -> bool {
+        matches!(self, Self::Ppo)
+    }
 }
 
 impl Default for LearnerConfig {
@@ -252,6 +329,54 @@ impl LearnerConfig {
                     field,
                     v.to_string(),
                     "must be a positive finite number",
+                ));
+            }
+        }
+        if let PolicyUpdate::Trpo {
+            max_kl,
+            cg_iters,
+            cg_damping,
+            line_search_steps,
+            fisher_share,
+        } = self.policy_update
+        {
+            if !(max_kl.is_finite() && max_kl > 0.0) {
+                return Err(bad(
+                    "policy_update.max_kl",
+                    max_kl.to_string(),
+                    "must be a positive finite number",
+                ));
+            }
+            if !(cg_damping.is_finite() && cg_damping >= 0.0) {
+                return Err(bad(
+                    "policy_update.cg_damping",
+                    cg_damping.to_string(),
+                    "must be ≥ 0",
+                ));
+            }
+            if cg_iters == 0 || line_search_steps == 0 {
+                return Err(bad(
+                    if cg_iters == 0 {
+                        "policy_update.cg_iters"
+                    } else {
+                        "policy_update.line_search_steps"
+                    },
+                    "0".into(),
+                    "must be ≥ 1",
+                ));
+            }
+            if !(fisher_share > 0.0 && fisher_share <= 1.0) {
+                return Err(bad(
+                    "policy_update.fisher_share",
+                    fisher_share.to_string(),
+                    "must be in (0, 1]",
+                ));
+            }
+            if !matches!(self.outer, OuterCombination::InnerOnly) {
+                return Err(bad(
+                    "policy_update",
+                    "trpo".into(),
+                    "TRPO is the baseline without meta-learning: it needs outer = { kind = \"inner_only\" }",
                 ));
             }
         }

@@ -15,7 +15,7 @@ pub mod learner;
 pub mod objectives;
 pub mod train;
 
-pub use learner::{DeviceChoice, LearnerConfig, LearnerConfigError};
+pub use learner::{DeviceChoice, LearnerConfig, LearnerConfigError, PolicyUpdate};
 pub use objectives::{
     Baseline, DEFAULT_SGMRA_COEF, InnerLossConfig, InvalidParameter, OuterCombination,
 };

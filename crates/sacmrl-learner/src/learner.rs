@@ -31,6 +31,8 @@
 //!    learning rates: shared trunk, actor head, critic head, gate (`classifier_lr`); global
 //!    gradient-norm clipping.
 
+mod trpo;
+
 use std::path::Path;
 use std::time::Instant;
 
@@ -75,7 +77,7 @@ pub enum LearnerError {
 }
 
 pub use sacmrl_config::learner::{
-    DeviceChoice, LearnerConfig, LearnerConfigError, OffPolicyCorrection,
+    DeviceChoice, LearnerConfig, LearnerConfigError, OffPolicyCorrection, PolicyUpdate,
 };
 
 /// The tch device of a [`DeviceChoice`] (the choice itself is config data in `sacmrl-config`,
@@ -331,16 +333,37 @@ impl Adam {
         })
     }
 
+    /// [`Adam::clip_grad_norm`] over the parameters whose name `select` accepts; the others'
+    /// gradients are zeroed first.
+    fn clip_grad_norm_where(&mut self, max_norm: f64, select: impl Fn(&str) -> bool) -> f64 {
+        for (name, p, _) in &mut self.params {
+            if !select(name) {
+                p.zero_grad();
+            }
+        }
+        self.clip_grad_norm(max_norm)
+    }
+
+    /// [`Adam::step`] that moves only the parameters whose name `select` accepts (the others
+    /// and their moments stay as they are).
+    fn step_where(&mut self, lr_scale: f64, select: impl Fn(&str) -> bool) {
+        self.step_filtered(lr_scale, &select);
+    }
+
     /// One Adam step, every group's learning rate times `lr_scale`.
     fn step(&mut self, lr_scale: f64) {
+        self.step_filtered(lr_scale, &|_| true);
+    }
+
+    fn step_filtered(&mut self, lr_scale: f64, select: &dyn Fn(&str) -> bool) {
         self.step += 1;
         let t = self.step as f64;
         let bc1 = 1.0 - ADAM_BETA1.powf(t);
         let bc2 = 1.0 - ADAM_BETA2.powf(t);
         tch::no_grad(|| {
-            for (i, (_, p, lr)) in self.params.iter_mut().enumerate() {
+            for (i, (name, p, lr)) in self.params.iter_mut().enumerate() {
                 let g = p.grad();
-                if !g.defined() {
+                if !g.defined() || !select(name) {
                     continue;
                 }
                 let m = &self.m[i] * ADAM_BETA1 + &g * (1.0 - ADAM_BETA1);
@@ -961,6 +984,23 @@ impl Learner {
         batch: &[MetaRollout],
         progress: f64,
     ) -> Result<UpdateStats, LearnerError> {
+        if let PolicyUpdate::Trpo {
+            max_kl,
+            cg_iters,
+            cg_damping,
+            line_search_steps,
+            fisher_share,
+        } = self.config.policy_update
+        {
+            let settings = trpo::TrpoSettings {
+                max_kl,
+                cg_iters,
+                cg_damping,
+                line_search_steps,
+                fisher_share,
+            };
+            return self.update_trpo(batch, progress, settings);
+        }
         let started = Instant::now();
         let prepared = self.prepare(batch, progress)?;
         let mut seconds = PhaseSeconds {

@@ -42,7 +42,7 @@ use crate::config::TrainConfig;
 use crate::eval::{EvalController, evaluate, generate_maps};
 
 /// Water Area B as shipped, so the suite runs without the `configs/` directory.
-pub const WATER_AREA_B_TOML: &str = include_str!("../../../configs/scenarios/water-area-b.toml");
+pub const WATER_AREA_B_TOML: &str = sacmrl_sim::generators::water_area_b::SCENARIO_TOML;
 /// The default training config, whose task the `crossing` family reproduces.
 pub const TRAIN_TOML: &str = include_str!("../../../configs/train.toml");
 

@@ -108,3 +108,40 @@ fn a_source_with_another_network_or_observation_is_refused() {
         .to_string();
     assert!(err.contains("run.init_from"), "{err}");
 }
+
+/// Meta-testing as documented: the Water Area B preset continues the shipped `sacmrl` policy
+/// (its network and observation are that preset's) on the perturbed `water-area-b` tasks, all
+/// three vessels acting, made small here (one update of 4 meta-rollouts).
+#[test]
+fn the_water_area_b_preset_finetunes_the_shipped_sacmrl_policy() {
+    let _g = serial();
+    let root = common::repo_root();
+    let mut config =
+        TrainConfig::load(&root.join("configs/presets/sacmrl-finetune-water-area-b.toml")).unwrap();
+    assert_eq!(config.task.generator, "water-area-b");
+    config.run.updates = 1;
+    config.learner.meta_rollouts_per_update = 4;
+    config.learner.epochs = 1;
+    config.worker.n_envs = 4;
+    config
+        .sampler
+        .insert("batch_size".into(), toml::Value::Integer(4));
+    config.run.init_from = Some(root.join("policies/sacmrl"));
+    let dir = tempfile::tempdir().unwrap();
+    let source = checkpoint::read_weights(&root.join("policies/sacmrl")).unwrap();
+    let outcome = train(&config, dir.path(), None, &mut |_: &Progress| {}).unwrap();
+    let last = outcome.history.last().unwrap();
+    assert_eq!(last.episodes, 4 * u64::from(config.task.episodes_per_task));
+    // All three vessels are policy vessels: every vessel-step is an agent step.
+    assert_eq!(last.agent_steps, last.vessel_steps);
+    assert!(
+        last.success_rate > 0.5,
+        "the meta-trained policy starts competent: {last:?}"
+    );
+    let tuned = checkpoint::read_weights(dir.path()).unwrap();
+    assert_ne!(
+        tensors(&tuned),
+        tensors(&source),
+        "one update changed nothing"
+    );
+}

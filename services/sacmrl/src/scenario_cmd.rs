@@ -68,9 +68,22 @@ pub fn run(cmd: ScenarioCommand) -> Result<()> {
                 let g = generators::by_name(name)?;
                 println!("{name} (max {} vessels)", g.max_vessels());
                 for (i, d) in g.dims().iter().enumerate() {
+                    // One decimal, or as many as the bound needs (0.85, not 0.8).
+                    let bound = |v: f64| {
+                        let one = format!("{v:.1}");
+                        if one.parse::<f64>() == Ok(v) {
+                            one
+                        } else {
+                            v.to_string()
+                        }
+                    };
                     println!(
-                        "  z[{i}] {:<24} {:>9.1} .. {:<9.1} {:<6} {}",
-                        d.name, d.low, d.high, d.unit, d.description
+                        "  z[{i}] {:<24} {:>9} .. {:<9} {:<6} {}",
+                        d.name,
+                        bound(d.low),
+                        bound(d.high),
+                        d.unit,
+                        d.description
                     );
                 }
             }

@@ -67,7 +67,8 @@ pub struct EvalArgs {
     /// One fixed scenario file.
     #[arg(long, conflicts_with = "generator")]
     pub scenario: Option<PathBuf>,
-    /// A generator of random maps: water-area-a or high-risk.
+    /// A generator of random maps: water-area-a, high-risk, long-range, mixed or water-area-b
+    /// (`sacmrl scenario generators`).
     #[arg(long)]
     pub generator: Option<String>,
     #[arg(long, default_value_t = 100)]

@@ -59,7 +59,7 @@ fn simulate_water_area_b_writes_trajectory_summary_and_diagrams() {
 #[test]
 fn sampled_scenarios_simulate() {
     let out = tempfile::tempdir().unwrap();
-    for generator in ["water-area-a", "high-risk"] {
+    for generator in ["water-area-a", "high-risk", "water-area-b"] {
         let file = out.path().join(format!("{generator}.toml"));
         let o = sacmrl(&[
             "scenario",
@@ -99,6 +99,29 @@ fn sampled_scenarios_simulate() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+}
+
+#[test]
+fn scenario_generators_lists_every_generator_with_its_ranges() {
+    let o = sacmrl(&["scenario", "generators"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    for name in [
+        "water-area-a",
+        "high-risk",
+        "long-range",
+        "mixed",
+        "water-area-b",
+    ] {
+        assert!(text.contains(&format!("{name} (max ")), "{name}: {text}");
+    }
+    // Bounds keep the decimals they need.
+    let speed = text
+        .lines()
+        .find(|l| l.contains("r_speed_factor"))
+        .expect("water-area-b lists its speed factors");
+    assert!(speed.contains("0.85 .. 1.15"), "{speed}");
+    assert!(text.contains("-1500.0 .. 1500.0"), "{text}");
 }
 
 #[test]

@@ -74,15 +74,23 @@ pub fn check_z(generator: &dyn ScenarioGenerator, z: &[f64]) -> Result<()> {
 pub mod high_risk;
 pub mod mixed;
 pub mod water_area_a;
+pub mod water_area_b;
 
 pub use high_risk::HighRisk;
 pub use mixed::Mixed;
 pub use water_area_a::WaterAreaA;
+pub use water_area_b::WaterAreaB;
 
 use crate::scenario::Controller;
 
 /// The names [`by_name`] knows, in the order the CLI lists them.
-pub const GENERATOR_NAMES: [&str; 4] = ["water-area-a", "high-risk", "long-range", "mixed"];
+pub const GENERATOR_NAMES: [&str; 5] = [
+    "water-area-a",
+    "high-risk",
+    "long-range",
+    "mixed",
+    "water-area-b",
+];
 
 /// The generator called `name` (one of [`GENERATOR_NAMES`]) with its default settings.
 pub fn by_name(name: &str) -> Result<Box<dyn ScenarioGenerator>> {
@@ -132,7 +140,7 @@ pub fn eval_maps(
 /// The generator called `name` whose scripted vessels are steered by `scripted` (the default
 /// where `None`): for `water-area-a`, `long-range` and `mixed` the targets that steer
 /// (`goal-seeking` or `vo`), for `high-risk` the vessels that are not policy vessels (also
-/// `keep-course`).
+/// `keep-course`); `water-area-b` has none and refuses one.
 pub fn configured(name: &str, scripted: Option<Controller>) -> Result<Box<dyn ScenarioGenerator>> {
     let unknown = || SimError::UnknownName {
         what: "generator",
@@ -148,6 +156,8 @@ pub fn configured(name: &str, scripted: Option<Controller>) -> Result<Box<dyn Sc
         ("high-risk", Some(c)) => Box::new(HighRisk::new().with_scripted_controller(c)?),
         ("mixed", None) => Box::new(Mixed::new()),
         ("mixed", Some(c)) => Box::new(Mixed::with_scripted_controller(c)?),
+        ("water-area-b", None) => Box::new(WaterAreaB::new()),
+        ("water-area-b", Some(c)) => return Err(water_area_b::refuse_scripted(c)),
         _ => return Err(unknown()),
     })
 }
@@ -486,7 +496,7 @@ mod tests {
                 }
             }
             // Corners and random points reach every vessel count the generator offers.
-            let offered: Vec<usize> = if g.name() == "high-risk" {
+            let offered: Vec<usize> = if matches!(g.name(), "high-risk" | "water-area-b") {
                 vec![3]
             } else {
                 vec![2, 3, 4]
@@ -585,7 +595,7 @@ mod tests {
         assert!(narrow < 0.6 * wide, "narrow {narrow} m vs wide {wide} m");
     }
 
-    const WATER_AREA_B: &str = include_str!("../../../../configs/scenarios/water-area-b.toml");
+    const WATER_AREA_B: &str = water_area_b::SCENARIO_TOML;
 
     fn water_area_b() -> Scenario {
         Scenario::from_toml_str(
@@ -647,6 +657,53 @@ mod tests {
                 .all(|v| !matches!(v.outcome, Outcome::ObstacleCollision | Outcome::OutOfArea)),
             "{sum:?}"
         );
+    }
+
+    /// The perturbed generator keeps every straight route clear at every corner of its track
+    /// dimensions (delays, lateral moves, slowest speeds): alone on the map, each vessel steering
+    /// for its target arrives. With all three steering for their targets, the nominal draws
+    /// still make an encounter: at least half of the episodes come within 500 m (all 40 did
+    /// when written).
+    #[test]
+    fn perturbed_water_area_b_routes_are_clear_and_the_encounter_stays() {
+        let g = WaterAreaB::new();
+        let env = EnvConfig::default();
+        for bits in 0..1u32 << 5 {
+            let mut z = [0.0; 8];
+            for (i, zi) in z.iter_mut().take(5).enumerate() {
+                *zi = f64::from((bits >> i) & 1);
+            }
+            let s = g.generate(&z, u64::from(bits), &env).unwrap();
+            for v in &s.vessels {
+                let mut alone = s.with_policy_controller(Controller::GoalSeeking);
+                alone.vessels.retain(|u| u.name == v.name);
+                let sum = run_episode(alone, &[true], 1);
+                assert_eq!(sum.vessels[0].outcome, Outcome::Goal, "z={z:?} {sum:?}");
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut close = 0;
+        for seed in 0..40 {
+            let z: Vec<f64> = (0..8).map(|_| rng.random()).collect();
+            let s = g
+                .generate(&z, seed, &env)
+                .unwrap()
+                .with_policy_controller(Controller::GoalSeeking);
+            let sum = run_episode(s, &[true; 3], 3);
+            let closest = sum
+                .vessels
+                .iter()
+                .map(|v| v.min_separation_m)
+                .fold(f64::INFINITY, f64::min);
+            close += usize::from(closest < 500.0);
+            assert!(
+                sum.vessels
+                    .iter()
+                    .all(|v| !matches!(v.outcome, Outcome::ObstacleCollision | Outcome::OutOfArea)),
+                "{sum:?}"
+            );
+        }
+        assert!(close >= 20, "{close} of 40 within 500 m");
     }
 
     /// Each straight route is clear: alone on the map, every vessel reaches its target.
