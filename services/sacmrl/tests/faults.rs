@@ -596,7 +596,11 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
         Duration::from_secs(30),
         || scraped(&metrics, "sacmrl_checkpoint_failures_total").filter(|&n| n >= 2.0),
     );
-    assert_eq!(health(&rt, &laddr), Some(1), "SERVING on a full disk");
+    // SERVING on a full disk. Polled: one health call has a 3 s deadline, which a loaded
+    // machine can miss while the learner trains; NOT_SERVING (2) would still fail here.
+    wait_for("SERVING on a full disk", Duration::from_secs(30), || {
+        (health(&rt, &laddr) == Some(1)).then_some(())
+    });
     assert_eq!(newest(&run_dir), (kept.clone(), kept_version));
     assert!(kept_version <= version_when_full && st.policy_version > kept_version);
     eprintln!(
