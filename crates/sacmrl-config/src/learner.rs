@@ -354,16 +354,13 @@ impl LearnerConfig {
                     "must be ≥ 0",
                 ));
             }
-            if cg_iters == 0 || line_search_steps == 0 {
-                return Err(bad(
-                    if cg_iters == 0 {
-                        "policy_update.cg_iters"
-                    } else {
-                        "policy_update.line_search_steps"
-                    },
-                    "0".into(),
-                    "must be ≥ 1",
-                ));
+            for (field, v) in [
+                ("policy_update.cg_iters", cg_iters),
+                ("policy_update.line_search_steps", line_search_steps),
+            ] {
+                if v == 0 {
+                    return Err(bad(field, "0".into(), "must be ≥ 1"));
+                }
             }
             if !(fisher_share > 0.0 && fisher_share <= 1.0) {
                 return Err(bad(

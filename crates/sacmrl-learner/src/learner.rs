@@ -984,22 +984,8 @@ impl Learner {
         batch: &[MetaRollout],
         progress: f64,
     ) -> Result<UpdateStats, LearnerError> {
-        if let PolicyUpdate::Trpo {
-            max_kl,
-            cg_iters,
-            cg_damping,
-            line_search_steps,
-            fisher_share,
-        } = self.config.policy_update
-        {
-            let settings = trpo::TrpoSettings {
-                max_kl,
-                cg_iters,
-                cg_damping,
-                line_search_steps,
-                fisher_share,
-            };
-            return self.update_trpo(batch, progress, settings);
+        if let PolicyUpdate::Trpo { .. } = self.config.policy_update {
+            return self.update_trpo(batch, progress);
         }
         let started = Instant::now();
         let prepared = self.prepare(batch, progress)?;

@@ -24,21 +24,11 @@ use std::time::Instant;
 use rand::seq::SliceRandom;
 use tch::{Kind, Tensor};
 
-use super::{Learner, LearnerError, Minibatch, PhaseSeconds, UpdateStats};
+use super::{Learner, LearnerError, Minibatch, PhaseSeconds, PolicyUpdate, UpdateStats};
 use crate::model::gate_classifier_loss;
 use crate::objectives::log_prob_and_entropy;
 use sacmrl_infer::tensor_names;
 use sacmrl_rollout::MetaRollout;
-
-/// TRPO's settings, from `PolicyUpdate::Trpo`.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct TrpoSettings {
-    pub max_kl: f64,
-    pub cg_iters: usize,
-    pub cg_damping: f64,
-    pub line_search_steps: usize,
-    pub fisher_share: f64,
-}
 
 /// Whether a parameter is trained by the trust-region step (everything the logits depend on
 /// but the gate, which has its own classifier loss) rather than by Adam.
@@ -165,8 +155,17 @@ impl Learner {
         &mut self,
         batch: &[MetaRollout],
         progress: f64,
-        settings: TrpoSettings,
     ) -> Result<UpdateStats, LearnerError> {
+        let PolicyUpdate::Trpo {
+            max_kl,
+            cg_iters,
+            cg_damping,
+            line_search_steps,
+            fisher_share,
+        } = self.config.policy_update
+        else {
+            unreachable!("dispatched by Learner::update only for TRPO");
+        };
         let started = Instant::now();
         let prepared = self.prepare(batch, progress)?;
         let mut seconds = PhaseSeconds {
@@ -234,16 +233,15 @@ impl Learner {
         let lap = Instant::now();
 
         // Conjugate gradient on the Fisher matrix of every k-th minibatch.
-        let stride = ((1.0 / settings.fisher_share).round() as usize).max(1);
+        let stride = ((1.0 / fisher_share).round() as usize).max(1);
         let fisher: Vec<(&Minibatch, &Tensor)> =
             mbs.iter().zip(&old_logits).step_by(stride).collect();
-        let fvp =
-            |v: &[Tensor]| self.fisher_vector_product(&fisher, &params, v, settings.cg_damping);
+        let fvp = |v: &[Tensor]| self.fisher_vector_product(&fisher, &params, v, cg_damping);
         let mut x: Vec<Tensor> = g.iter().map(Tensor::zeros_like).collect();
         let mut r: Vec<Tensor> = g.iter().map(Tensor::copy).collect();
         let mut p: Vec<Tensor> = g.iter().map(Tensor::copy).collect();
         let mut rr = dot(&r, &r);
-        for _ in 0..settings.cg_iters {
+        for _ in 0..cg_iters {
             if rr < 1e-12 {
                 break;
             }
@@ -267,9 +265,9 @@ impl Learner {
         let old_params: Vec<Tensor> = tch::no_grad(|| params.iter().map(Tensor::copy).collect());
         let mut accepted = None;
         if x_fx.is_finite() && x_fx > 0.0 {
-            let scale = (2.0 * settings.max_kl / x_fx).sqrt();
+            let scale = (2.0 * max_kl / x_fx).sqrt();
             let mut fraction = 1.0;
-            for _ in 0..settings.line_search_steps {
+            for _ in 0..line_search_steps {
                 tch::no_grad(|| {
                     for ((param, old), step) in params.iter().zip(&old_params).zip(&x) {
                         let mut param = param.shallow_clone();
@@ -281,7 +279,7 @@ impl Learner {
                 if surrogate.is_finite()
                     && kl.is_finite()
                     && surrogate > surrogate_old
-                    && kl <= 1.5 * settings.max_kl
+                    && kl <= 1.5 * max_kl
                 {
                     accepted = Some((surrogate, kl, fraction));
                     break;
