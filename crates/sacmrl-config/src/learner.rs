@@ -131,6 +131,16 @@ pub struct LearnerConfig {
     /// step in a KL trust region (`kind = "trpo"`, the baseline of the paper's comparisons).
     #[serde(default, skip_serializing_if = "PolicyUpdate::is_ppo")]
     pub policy_update: PolicyUpdate,
+    /// The critic whose values the advantages and value targets are computed from: the value
+    /// head on the policy's own recurrent trunk (`kind = "shared"`, the default and the
+    /// method's), or MAPPO's centralised critic, a separate network on the observations of
+    /// every policy vessel (`kind = "centralised"`, the `mappo` and `ma2cl` baselines).
+    #[serde(default, skip_serializing_if = "Critic::is_shared")]
+    pub critic: Critic,
+    /// MA2CL's masked-agent latent reconstruction loss (Song et al. 2023) on the encoder's
+    /// thoughts, added to every minibatch's loss; `None` (the default): off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ma2cl: Option<Ma2clConfig>,
     /// Updates in a row whose loss, gradient or new weights were not finite after which
     /// training stops with an error (each such update is skipped: the learner keeps its last
     /// good weights and optimiser state, and the batch is dropped). ≥ 1. Default 5.
@@ -234,6 +244,90 @@ fn default_trpo_line_search_steps() -> usize {
 }
 fn default_trpo_fisher_share() -> f64 {
     0.25
+}
+
+/// The critic of the advantages and value targets (`[learner] critic`).
+///
+/// MAPPO (Yu et al. 2022) trains decentralised actors with a centralised value function
+/// V(s) on a global state. Here the global state of policy vessel i at a step is the
+/// concatenation of its own observation and, for every other vessel slot j in the order
+/// i+1, i+2, … (cyclic), a flag for whether j is a policy vessel acting at that step and j's
+/// observation (zeros when not): MAPPO's "concatenated local observations, agent-specific"
+/// state, the one available from what the workers record. The critic is a multilayer
+/// perceptron (two tanh layers of `hidden` units) in the learner only: workers never run it
+/// and the exported policy does not contain it; it is checkpointed with the learner. In
+/// TOML: `critic = { kind = "centralised", hidden = 128 }`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Critic {
+    /// The policy network's value head, on its recurrent trunk.
+    #[default]
+    Shared,
+    Centralised {
+        /// Width of the critic's two hidden layers, ≥ 1. Default 128.
+        #[serde(default = "default_central_hidden")]
+        hidden: usize,
+    },
+}
+
+fn default_central_hidden() -> usize {
+    128
+}
+
+impl Critic {
+    pub fn is_shared(&self) -> bool {
+        matches!(self, Self::Shared)
+    }
+}
+
+/// MA2CL's auxiliary loss (`[learner] ma2cl`): at every step of a minibatch, a random share
+/// of the acting vessels' thoughts (the encoder's outputs) is replaced by a learned mask
+/// token; an attention layer over the vessels of the same environment, fed every vessel's
+/// (masked or not) thought and the action it took, reconstructs the masked thoughts; a
+/// contrastive loss (InfoNCE over cosine similarities at temperature `temperature`, the other
+/// masked entries of the minibatch as negatives) pulls each reconstruction toward the true
+/// thought, held without gradient. Its weight in the loss is `coef`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ma2clConfig {
+    /// Weight of the contrastive loss, ≥ 0. Default 0.1.
+    #[serde(default = "default_ma2cl_coef")]
+    pub coef: f64,
+    /// Probability that an acting vessel's thought is masked at a step, in (0, 1]; at least
+    /// one per environment and step is. Default 0.5.
+    #[serde(default = "default_ma2cl_mask_share")]
+    pub mask_share: f64,
+    /// Temperature τ of the InfoNCE logits, > 0. Default 0.1.
+    #[serde(default = "default_ma2cl_temperature")]
+    pub temperature: f64,
+    /// At most this many masked entries per minibatch enter the loss (a random subset: the
+    /// logits are a square matrix of them), ≥ 2. Default 256.
+    #[serde(default = "default_ma2cl_max_entries")]
+    pub max_entries: usize,
+}
+
+fn default_ma2cl_coef() -> f64 {
+    0.1
+}
+fn default_ma2cl_mask_share() -> f64 {
+    0.5
+}
+fn default_ma2cl_temperature() -> f64 {
+    0.1
+}
+fn default_ma2cl_max_entries() -> usize {
+    256
+}
+
+impl Default for Ma2clConfig {
+    fn default() -> Self {
+        Self {
+            coef: default_ma2cl_coef(),
+            mask_share: default_ma2cl_mask_share(),
+            temperature: default_ma2cl_temperature(),
+            max_entries: default_ma2cl_max_entries(),
+        }
+    }
 }
 
 impl PolicyUpdate {
@@ -376,6 +470,44 @@ impl LearnerConfig {
                     "TRPO is the baseline without meta-learning: it needs outer = { kind = \"inner_only\" }",
                 ));
             }
+        }
+        if let Critic::Centralised { hidden } = self.critic
+            && hidden == 0
+        {
+            return Err(bad("critic.hidden", "0".into(), "must be ≥ 1"));
+        }
+        if let Some(m) = &self.ma2cl {
+            if !(m.coef.is_finite() && m.coef >= 0.0) {
+                return Err(bad("ma2cl.coef", m.coef.to_string(), "must be ≥ 0"));
+            }
+            if !(m.mask_share > 0.0 && m.mask_share <= 1.0) {
+                return Err(bad(
+                    "ma2cl.mask_share",
+                    m.mask_share.to_string(),
+                    "must be in (0, 1]",
+                ));
+            }
+            if !(m.temperature.is_finite() && m.temperature > 0.0) {
+                return Err(bad(
+                    "ma2cl.temperature",
+                    m.temperature.to_string(),
+                    "must be a positive finite number",
+                ));
+            }
+            if m.max_entries < 2 {
+                return Err(bad(
+                    "ma2cl.max_entries",
+                    m.max_entries.to_string(),
+                    "must be ≥ 2 (a contrastive loss needs negatives)",
+                ));
+            }
+        }
+        if !self.policy_update.is_ppo() && (!self.critic.is_shared() || self.ma2cl.is_some()) {
+            return Err(bad(
+                "policy_update",
+                "trpo".into(),
+                "TRPO trains the shared value head: it takes neither critic = centralised nor ma2cl",
+            ));
         }
         if self.vtrace_c_bar > self.vtrace_rho_bar {
             return Err(bad(

@@ -15,7 +15,9 @@ pub mod learner;
 pub mod objectives;
 pub mod train;
 
-pub use learner::{DeviceChoice, LearnerConfig, LearnerConfigError, PolicyUpdate};
+pub use learner::{
+    Critic, DeviceChoice, LearnerConfig, LearnerConfigError, Ma2clConfig, PolicyUpdate,
+};
 pub use objectives::{
     Baseline, DEFAULT_SGMRA_COEF, InnerLossConfig, InvalidParameter, OuterCombination,
 };

@@ -33,6 +33,20 @@ pub struct ModelSection {
     /// Default 32.
     #[serde(default = "d32")]
     pub attention_dim: usize,
+    /// Heads of the communication attention, dividing `attention_dim` and `thought_dim`.
+    /// Default 1 (`ModelConfig::attention_heads`).
+    #[serde(default = "d1", skip_serializing_if = "is_one")]
+    pub attention_heads: usize,
+    /// A NoisyNet actor head (`ModelConfig::noisy_actor`). Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub noisy_actor: bool,
+}
+
+fn d1() -> usize {
+    1
+}
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 fn d64() -> usize {
@@ -49,6 +63,8 @@ impl Default for ModelSection {
             thought_dim: 64,
             gru_hidden: 64,
             attention_dim: 32,
+            attention_heads: 1,
+            noisy_actor: false,
         }
     }
 }
@@ -62,6 +78,8 @@ impl ModelSection {
             thought_dim: self.thought_dim,
             gru_hidden: self.gru_hidden,
             attention_dim: self.attention_dim,
+            attention_heads: self.attention_heads,
+            noisy_actor: self.noisy_actor,
         }
     }
 }
@@ -300,6 +318,14 @@ impl TrainConfig {
         }
         if self.eval.maps == 0 {
             return Err(ConfigError::Invalid("eval.maps must be ≥ 1".into()));
+        }
+        if !self.learner.critic.is_shared() && self.worker.comm_range_m > 0.0 {
+            return Err(ConfigError::Invalid(format!(
+                "learner.critic = centralised needs worker.comm_range_m = 0 (it is {}): MAPPO's \
+                 actors do not communicate, and the communication gate learns from the shared \
+                 value head, which this critic leaves untrained",
+                self.worker.comm_range_m
+            )));
         }
         self.model
             .model_config(self.env.obs_dim())

@@ -25,6 +25,28 @@ pub struct ModelConfig {
     pub gru_hidden: usize,
     /// Width of the attention queries and keys; default 32.
     pub attention_dim: usize,
+    /// Heads of the communication attention (multi-head attention, Vaswani et al. 2017):
+    /// the queries and keys split into heads of `attention_dim / heads`, the messages into
+    /// heads of `thought_dim / heads`, one softmax per head, the heads' contexts concatenated.
+    /// Must divide both widths. Default 1 (the method's single head); absent from files
+    /// written before it existed.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub attention_heads: usize,
+    /// A NoisyNet actor head (Fortunato et al. 2018, factorised Gaussian noise): the policy
+    /// head's weights and biases get learned noise scales (`policy_head.weight_sigma`,
+    /// `policy_head.bias_sigma`), and a rollout worker's logits add
+    /// `((h ⊙ f(ε_in)) · σ_wᵀ + σ_b) ⊙ f(ε_out)` with noise drawn per task and vessel slot
+    /// ([`crate::actor_noise`]). Evaluation and deployment run the mean weights. Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub noisy_actor: bool,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// Tensor names of the exported weights. They are the tch model's parameter names relative to
@@ -46,6 +68,10 @@ pub mod tensor_names {
     pub const GRU_BIAS_HH: &str = "gru.bias_hh";
     pub const POLICY_HEAD_WEIGHT: &str = "policy_head.weight";
     pub const POLICY_HEAD_BIAS: &str = "policy_head.bias";
+    /// With `noisy_actor`: the noise scale of each policy-head weight, `[A, H]`.
+    pub const POLICY_HEAD_WEIGHT_SIGMA: &str = "policy_head.weight_sigma";
+    /// With `noisy_actor`: the noise scale of each policy-head bias, `[A]`.
+    pub const POLICY_HEAD_BIAS_SIGMA: &str = "policy_head.bias_sigma";
     pub const VALUE_HEAD_WEIGHT: &str = "value_head.weight";
     pub const VALUE_HEAD_BIAS: &str = "value_head.bias";
 }
@@ -61,6 +87,8 @@ impl ModelConfig {
             thought_dim: 64,
             gru_hidden: 64,
             attention_dim: 32,
+            attention_heads: 1,
+            noisy_actor: false,
         }
     }
 
@@ -89,6 +117,17 @@ impl ModelConfig {
                 });
             }
         }
+        let heads = self.attention_heads;
+        if heads == 0
+            || !self.attention_dim.is_multiple_of(heads)
+            || !self.thought_dim.is_multiple_of(heads)
+        {
+            return Err(InferError::InvalidConfig {
+                field: "attention_heads",
+                value: heads,
+                reason: "must be positive and divide attention_dim and thought_dim",
+            });
+        }
         Ok(())
     }
 
@@ -97,7 +136,7 @@ impl ModelConfig {
     pub fn expected_tensors(&self) -> Vec<(&'static str, Vec<usize>)> {
         use tensor_names::*;
         let gates = 3 * self.gru_hidden;
-        vec![
+        let mut tensors = vec![
             (
                 ENCODER_FC1_WEIGHT,
                 vec![self.encoder_hidden, self.encoder_input_dim()],
@@ -130,7 +169,15 @@ impl ModelConfig {
             (POLICY_HEAD_BIAS, vec![self.n_actions]),
             (VALUE_HEAD_WEIGHT, vec![1, self.gru_hidden]),
             (VALUE_HEAD_BIAS, vec![1]),
-        ]
+        ];
+        if self.noisy_actor {
+            tensors.push((
+                POLICY_HEAD_WEIGHT_SIGMA,
+                vec![self.n_actions, self.gru_hidden],
+            ));
+            tensors.push((POLICY_HEAD_BIAS_SIGMA, vec![self.n_actions]));
+        }
+        tensors
     }
 }
 
@@ -161,6 +208,32 @@ mod tests {
             "gru_hidden":2,"attention_dim":2,"dropout":0.1}"#;
         let error = serde_json::from_str::<ModelConfig>(json).unwrap_err();
         assert!(error.to_string().contains("dropout"), "{error}");
+    }
+
+    #[test]
+    fn heads_must_divide_both_widths_and_files_without_the_new_fields_read() {
+        let base = ModelConfig::with_defaults(4);
+        for (heads, ok) in [(1, true), (4, true), (0, false), (3, false), (64, false)] {
+            let c = ModelConfig {
+                attention_heads: heads,
+                ..base.clone()
+            };
+            assert_eq!(c.validate().is_ok(), ok, "{heads}");
+        }
+        let old = r#"{"obs_dim":1,"n_actions":5,"encoder_hidden":2,"thought_dim":2,
+            "gru_hidden":2,"attention_dim":2}"#;
+        let c: ModelConfig = serde_json::from_str(old).unwrap();
+        assert_eq!((c.attention_heads, c.noisy_actor), (1, false));
+        // The defaults are not written: a file of the method's network is as before.
+        assert_eq!(
+            serde_json::to_string(&c).unwrap(),
+            r#"{"obs_dim":1,"n_actions":5,"encoder_hidden":2,"thought_dim":2,"gru_hidden":2,"attention_dim":2}"#
+        );
+        let noisy = ModelConfig {
+            noisy_actor: true,
+            ..base
+        };
+        assert_eq!(noisy.expected_tensors().len(), 19);
     }
 
     #[test]

@@ -38,12 +38,14 @@
 
 mod config;
 mod error;
+mod noise;
 mod policy;
 mod sampling;
 mod weights;
 
 pub use config::{ModelConfig, tensor_names};
 pub use error::InferError;
+pub use noise::{ActorNoise, actor_noise};
 pub use policy::{Policy, StepInputs, StepOutputs};
 pub use sampling::{greedy_action, log_softmax, sample_action};
 pub use weights::{FORMAT_VERSION, MAGIC, PolicyWeights, WeightTensor};

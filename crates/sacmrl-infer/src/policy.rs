@@ -201,6 +201,8 @@ pub struct Policy {
     policy_head_bias: Vec<f32>,
     value_head_weight: DMatrix<f32>,
     value_head_bias: f32,
+    /// With `noisy_actor`: the noise scales of the policy head's weights and biases.
+    policy_head_sigma: Option<(DMatrix<f32>, Vec<f32>)>,
 }
 
 impl Policy {
@@ -237,7 +239,48 @@ impl Policy {
             policy_head_bias: vector(POLICY_HEAD_BIAS),
             value_head_weight: matrix(VALUE_HEAD_WEIGHT),
             value_head_bias: tensor(VALUE_HEAD_BIAS).data[0],
+            policy_head_sigma: weights.config.noisy_actor.then(|| {
+                (
+                    matrix(POLICY_HEAD_WEIGHT_SIGMA),
+                    vector(POLICY_HEAD_BIAS_SIGMA),
+                )
+            }),
         })
+    }
+
+    /// Adds a NoisyNet actor head's noise to the logits of `slot` in `out` (after
+    /// [`Policy::forward_step`]): `logits += ((h' ⊙ f(ε_in)) · σ_wᵀ + σ_b) ⊙ f(ε_out)`, with
+    /// `noise` from [`crate::actor_noise`]. Nothing for a network without `noisy_actor`.
+    ///
+    /// # Panics
+    /// If `slot` is outside the last step's batch or `noise` has the wrong lengths.
+    pub fn add_actor_noise(&self, out: &mut StepOutputs, slot: usize, noise: &crate::ActorNoise) {
+        let Some((sigma_w, sigma_b)) = &self.policy_head_sigma else {
+            return;
+        };
+        let (hidden, n_actions) = (self.config.gru_hidden, self.config.n_actions);
+        assert_eq!(noise.input.len(), hidden, "noise input length");
+        assert_eq!(noise.output.len(), n_actions, "noise output length");
+        let h = &out.h_next.as_slice()[slot * hidden..(slot + 1) * hidden];
+        let mut delta = [0f32; 16];
+        let mut delta_vec;
+        let delta: &mut [f32] = if n_actions <= delta.len() {
+            &mut delta[..n_actions]
+        } else {
+            delta_vec = vec![0f32; n_actions];
+            &mut delta_vec
+        };
+        for (a, d) in delta.iter_mut().enumerate() {
+            let mut sum = sigma_b[a];
+            for k in 0..hidden {
+                sum += sigma_w[(a, k)] * h[k] * noise.input[k];
+            }
+            *d = sum * noise.output[a];
+        }
+        let logits = &mut out.logits.as_mut_slice()[slot * n_actions..(slot + 1) * n_actions];
+        for (l, d) in logits.iter_mut().zip(delta.iter()) {
+            *l += d;
+        }
     }
 
     pub fn config(&self) -> &ModelConfig {
@@ -379,7 +422,10 @@ impl Policy {
         let n_vessels = inputs.n_vessels;
         let attention_dim = self.config.attention_dim;
         let thought_dim = self.config.thought_dim;
-        let scale = (attention_dim as f32).sqrt();
+        let heads = self.config.attention_heads;
+        // Per head: queries and keys of width dq, messages of width dv.
+        let (dq, dv) = (attention_dim / heads, thought_dim / heads);
+        let scale = (dq as f32).sqrt();
         let query = ws.query.as_slice();
         let key = ws.key.as_slice();
         let message = ws.message.as_slice();
@@ -393,35 +439,38 @@ impl Policy {
                     continue;
                 }
                 let mask = &inputs.comm_mask[slot * n_vessels..(slot + 1) * n_vessels];
-                let q = &query[slot * attention_dim..(slot + 1) * attention_dim];
-                let mut max_score = f32::NEG_INFINITY;
-                for (sender, &allowed) in mask.iter().enumerate() {
-                    if allowed > 0.5 {
-                        let k = &key[(first + sender) * attention_dim..][..attention_dim];
-                        let score = dot(q, k) / scale;
-                        ws.scores[sender] = score;
-                        max_score = max_score.max(score);
-                    }
-                }
                 // No neighbour: c = 0, u = e.
-                if max_score == f32::NEG_INFINITY {
+                if !mask.iter().any(|&m| m > 0.5) {
                     continue;
                 }
-                let mut total = 0.0;
-                for (sender, &allowed) in mask.iter().enumerate() {
-                    if allowed > 0.5 {
-                        let weight = (ws.scores[sender] - max_score).exp();
-                        ws.scores[sender] = weight;
-                        total += weight;
-                    }
-                }
                 ws.context.fill(0.0);
-                for (sender, &allowed) in mask.iter().enumerate() {
-                    if allowed > 0.5 {
-                        let weight = ws.scores[sender] / total;
-                        let v = &message[(first + sender) * thought_dim..][..thought_dim];
-                        for (c, &v) in ws.context.iter_mut().zip(v) {
-                            *c += weight * v;
+                for head in 0..heads {
+                    let q = &query[slot * attention_dim + head * dq..][..dq];
+                    let mut max_score = f32::NEG_INFINITY;
+                    for (sender, &allowed) in mask.iter().enumerate() {
+                        if allowed > 0.5 {
+                            let k = &key[(first + sender) * attention_dim + head * dq..][..dq];
+                            let score = dot(q, k) / scale;
+                            ws.scores[sender] = score;
+                            max_score = max_score.max(score);
+                        }
+                    }
+                    let mut total = 0.0;
+                    for (sender, &allowed) in mask.iter().enumerate() {
+                        if allowed > 0.5 {
+                            let weight = (ws.scores[sender] - max_score).exp();
+                            ws.scores[sender] = weight;
+                            total += weight;
+                        }
+                    }
+                    let context = &mut ws.context[head * dv..(head + 1) * dv];
+                    for (sender, &allowed) in mask.iter().enumerate() {
+                        if allowed > 0.5 {
+                            let weight = ws.scores[sender] / total;
+                            let v = &message[(first + sender) * thought_dim + head * dv..][..dv];
+                            for (c, &v) in context.iter_mut().zip(v) {
+                                *c += weight * v;
+                            }
                         }
                     }
                 }
@@ -509,6 +558,8 @@ mod tests {
             thought_dim: 1,
             gru_hidden: 1,
             attention_dim: 1,
+            attention_heads: 1,
+            noisy_actor: false,
         }
     }
 

@@ -322,6 +322,8 @@ mod tests {
             thought_dim: 4,
             gru_hidden: 2,
             attention_dim: 2,
+            attention_heads: 1,
+            noisy_actor: false,
         }
     }
 

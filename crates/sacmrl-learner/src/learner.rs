@@ -31,6 +31,8 @@
 //!    learning rates: shared trunk, actor head, critic head, gate (`classifier_lr`); global
 //!    gradient-norm clipping.
 
+mod central;
+mod ma2cl;
 mod trpo;
 
 use std::path::Path;
@@ -45,7 +47,9 @@ use tch::{Device, Kind, Tensor, nn};
 use sacmrl_infer::{ModelConfig, PolicyWeights};
 use sacmrl_rollout::MetaRollout;
 
-use crate::model::{ActingPlan, ModelError, PolicyNet, SequenceInputs, gate_classifier_loss};
+use crate::model::{
+    ActingNoise, ActingPlan, ModelError, PolicyNet, SequenceInputs, gate_classifier_loss,
+};
 use crate::objectives::{
     CombineLosses as _, InnerLossConfig, ObjectiveError, VtraceTruncation, gae, inner_loss,
     log_prob_and_entropy, sgmra_surrogate, soft_risk_alpha, tail_sample_weights, vtrace_gae,
@@ -77,7 +81,8 @@ pub enum LearnerError {
 }
 
 pub use sacmrl_config::learner::{
-    DeviceChoice, LearnerConfig, LearnerConfigError, OffPolicyCorrection, PolicyUpdate,
+    Critic, DeviceChoice, LearnerConfig, LearnerConfigError, Ma2clConfig, OffPolicyCorrection,
+    PolicyUpdate,
 };
 
 /// The tch device of a [`DeviceChoice`] (the choice itself is config data in `sacmrl-config`,
@@ -167,6 +172,9 @@ pub struct UpdateStats {
     pub is_weight_max: f64,
     /// Share of acting steps whose importance weight exceeded ρ̄ and was truncated.
     pub is_weight_truncated_share: f64,
+    /// MA2CL's contrastive loss (0 when `ma2cl` is off).
+    #[serde(default)]
+    pub ma2cl_loss: f64,
     /// Where the update's wall time went (on a GPU the phases overlap: kernels run
     /// asynchronously, so read the total there).
     pub seconds: PhaseSeconds,
@@ -409,6 +417,10 @@ pub struct Learner {
     config: LearnerConfig,
     _vs: nn::VarStore,
     net: PolicyNet,
+    /// MAPPO's centralised critic (`critic = centralised`).
+    central: Option<central::CentralCritic>,
+    /// MA2CL's reconstruction network (`ma2cl`).
+    ma2cl: Option<ma2cl::Ma2cl>,
     adam: Adam,
     policy_version: u64,
     updates: u64,
@@ -449,6 +461,13 @@ struct Minibatch {
     sample_weight: Option<Tensor>,
     /// The chunk and the `t·V + v` index of each entry, to write per-entry results back.
     entry_source: Vec<(usize, usize)>,
+    /// `[N, central_state_dim]`: each entry's global state, with `critic = centralised`.
+    central_state: Option<Tensor>,
+    /// `[S, B, V_kept]` row-major: the action of every slot of the layout, −1 where it does
+    /// not act; with `ma2cl` only (empty otherwise).
+    slot_action: Vec<i64>,
+    /// With a `noisy_actor` network: the NoisyNet noise each entry was acted with.
+    actor_noise: Option<ActingNoise>,
 }
 
 /// The losses of one minibatch, attached to the graph, and its detached diagnostics.
@@ -463,6 +482,7 @@ struct MinibatchLoss {
     sgmra: f64,
     quantile: f64,
     cvar: f64,
+    ma2cl: f64,
 }
 
 /// What the minibatch loss needs of the whole batch (Eq. 10's quantities are batch-wide).
@@ -497,8 +517,24 @@ impl Learner {
         tch::set_num_threads(config.threads_for(available_cores(), 0) as i32);
         let device = config.device.device();
         let vs = nn::VarStore::new(device);
-        let net = crate::with_seeded_torch_rng(seed as i64, || PolicyNet::new(&vs.root(), model))?;
-        let params = net
+        let (obs_dim, thought_dim, n_actions) = (model.obs_dim, model.thought_dim, model.n_actions);
+        let (net, central, ma2cl) = crate::with_seeded_torch_rng(seed as i64, || {
+            let net = PolicyNet::new(&vs.root(), model)?;
+            // Built after the policy, so that its initial weights do not depend on them.
+            let central = match config.critic {
+                Critic::Shared => None,
+                Critic::Centralised { hidden } => Some(central::CentralCritic::new(
+                    &(vs.root() / "central_critic"),
+                    obs_dim,
+                    hidden,
+                )),
+            };
+            let ma2cl = config
+                .ma2cl
+                .map(|_| ma2cl::Ma2cl::new(&(vs.root() / "ma2cl"), thought_dim, n_actions));
+            Ok::<_, ModelError>((net, central, ma2cl))
+        })?;
+        let mut params: Vec<(String, Tensor, f64)> = net
             .named_parameters()
             .into_iter()
             .map(|(name, t)| {
@@ -514,11 +550,27 @@ impl Learner {
                 (name.to_string(), t, lr)
             })
             .collect();
+        if let Some(c) = &central {
+            params.extend(
+                c.named_parameters()
+                    .into_iter()
+                    .map(|(n, t)| (n, t, config.critic_lr)),
+            );
+        }
+        if let Some(m) = &ma2cl {
+            params.extend(
+                m.named_parameters()
+                    .into_iter()
+                    .map(|(n, t)| (n, t, config.lr_policy)),
+            );
+        }
         Ok(Self {
             adam: Adam::new(params),
             config,
             _vs: vs,
             net,
+            central,
+            ma2cl,
             policy_version: 0,
             updates: 0,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED),
@@ -584,10 +636,14 @@ impl Learner {
     /// (episode ends inside the meta-rollout cut the bootstrap). `proximal`, when given, holds
     /// the current network's log-prob of the taken action and value at every acting entry of
     /// each chunk (`[S_c, V]`): then V-trace; otherwise GAE on the behaviour values.
+    ///
+    /// `central`, when given, holds the centralised critic's value at every acting entry of
+    /// each chunk (`[S_c, V]`), which then replaces the shared head's.
     fn targets(
         &self,
         m: &MetaRollout,
         proximal: Option<&[(Vec<f32>, Vec<f32>)]>,
+        central: Option<&[Vec<f32>]>,
     ) -> Result<Vec<ChunkTargets>, LearnerError> {
         let v_n = m.chunks.first().map(|c| c.n_vessels).unwrap_or(0);
         let mut out: Vec<ChunkTargets> = m
@@ -607,6 +663,7 @@ impl Learner {
                     ),
                     None => (vec![1.0; c.steps * v_n], c.behaviour_value.clone()),
                 };
+                let value = central.map_or(value, |values| values[ci].clone());
                 let n = c.steps * v_n;
                 ChunkTargets {
                     advantage: vec![0.0; n],
@@ -802,6 +859,53 @@ impl Learner {
             }
         };
         let sample_weight = (weight.iter().any(|&w| w != 1.0)).then(|| f(&weight, &[n]));
+        let central_state = self.central.as_ref().map(|_| {
+            let mut state =
+                Vec::with_capacity(entry_source.len() * central::central_state_dim(d as usize));
+            for &(bi, k) in &entry_source {
+                let (mi, ci) = chunk_ids[bi];
+                central::central_state(&batch[mi].chunks[ci], k / v_n, k % v_n, &mut state);
+            }
+            f(&state, &[n, central::central_state_dim(d as usize) as i64])
+        });
+        let config = self.net.config();
+        let actor_noise = config.noisy_actor.then(|| {
+            let (hidden, n_actions) = (config.gru_hidden, config.n_actions);
+            let mut cache: std::collections::HashMap<(u64, usize), sacmrl_infer::ActorNoise> =
+                std::collections::HashMap::new();
+            let (mut input, mut output) = (
+                Vec::with_capacity(entry_source.len() * hidden),
+                Vec::with_capacity(entry_source.len() * n_actions),
+            );
+            for &(bi, k) in &entry_source {
+                let (mi, ci) = chunk_ids[bi];
+                let task = batch[mi].chunks[ci].task_id;
+                let noise = cache
+                    .entry((task, k % v_n))
+                    .or_insert_with(|| sacmrl_infer::actor_noise(task, k % v_n, hidden, n_actions));
+                input.extend_from_slice(&noise.input);
+                output.extend_from_slice(&noise.output);
+            }
+            ActingNoise {
+                input: f(&input, &[n, hidden as i64]),
+                output: f(&output, &[n, n_actions as i64]),
+            }
+        });
+        let mut slot_action = Vec::new();
+        if self.ma2cl.is_some() {
+            slot_action = vec![-1i64; sv];
+            for (bi, &(mi, ci)) in chunk_ids.iter().enumerate() {
+                let c = &batch[mi].chunks[ci];
+                for t in 0..c.steps {
+                    for (a, &slot) in slots.iter().enumerate() {
+                        let src = t * v_n + slot;
+                        if c.active[src] > 0.5 {
+                            slot_action[(t * chunk_ids.len() + bi) * vk + a] = c.action[src].max(0);
+                        }
+                    }
+                }
+            }
+        }
         Minibatch {
             inputs: SequenceInputs {
                 obs: f(&obs, &[l, b, v, d]),
@@ -820,6 +924,9 @@ impl Learner {
             meta_index: i(&meta, &[n]),
             sample_weight,
             entry_source,
+            central_state,
+            slot_action,
+            actor_noise,
         }
     }
 
@@ -858,7 +965,12 @@ impl Learner {
                 if mb.plan.n_entries() == 0 {
                     continue;
                 }
-                let net_out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
+                let net_out = self.net.forward_acting(
+                    &mb.inputs,
+                    &mb.h0,
+                    &mb.plan,
+                    mb.actor_noise.as_ref(),
+                )?;
                 let (log_prob, _) = log_prob_and_entropy(&net_out.logits, &mb.action)?;
                 let log_prob = Vec::<f32>::try_from(&log_prob.to_device(Device::Cpu))?;
                 let value = Vec::<f32>::try_from(&net_out.value.to_device(Device::Cpu))?;
@@ -874,23 +986,92 @@ impl Learner {
         Ok(out)
     }
 
+    /// The centralised critic's value at every acting entry of every chunk (`[S_c, V]` per
+    /// chunk, per meta-rollout), without gradient; `None` with the shared critic.
+    #[allow(clippy::type_complexity)]
+    fn central_values(
+        &self,
+        batch: &[MetaRollout],
+    ) -> Result<Option<Vec<Vec<Vec<f32>>>>, LearnerError> {
+        let Some(critic) = &self.central else {
+            return Ok(None);
+        };
+        /// Entries per forward pass: bounds the host and device buffers.
+        const BLOCK: usize = 4096;
+        let mut out: Vec<Vec<Vec<f32>>> = batch
+            .iter()
+            .map(|m| {
+                m.chunks
+                    .iter()
+                    .map(|c| vec![0.0; c.steps * c.n_vessels])
+                    .collect()
+            })
+            .collect();
+        let entries: Vec<(usize, usize, usize)> = batch
+            .iter()
+            .enumerate()
+            .flat_map(|(mi, m)| {
+                m.chunks.iter().enumerate().flat_map(move |(ci, c)| {
+                    (0..c.steps * c.n_vessels)
+                        .filter(move |&k| c.active[k] > 0.5)
+                        .map(move |k| (mi, ci, k))
+                })
+            })
+            .collect();
+        let Some(&(m0, c0, _)) = entries.first() else {
+            return Ok(Some(out));
+        };
+        let dim = central::central_state_dim(batch[m0].chunks[c0].obs_dim);
+        tch::no_grad(|| -> Result<(), LearnerError> {
+            let mut state = Vec::with_capacity(BLOCK * dim);
+            for block in entries.chunks(BLOCK) {
+                state.clear();
+                for &(mi, ci, k) in block {
+                    let c = &batch[mi].chunks[ci];
+                    central::central_state(c, k / c.n_vessels, k % c.n_vessels, &mut state);
+                }
+                let x = Tensor::from_slice(&state)
+                    .view([block.len() as i64, dim as i64])
+                    .to_device(self.device);
+                let values = Vec::<f32>::try_from(&critic.forward(&x).to_device(Device::Cpu))?;
+                for (&(mi, ci, k), v) in block.iter().zip(values) {
+                    out[mi][ci][k] = v;
+                }
+            }
+            Ok(())
+        })?;
+        Ok(Some(out))
+    }
+
     /// The loss of one minibatch: inner actor-critic loss, the minibatch's share of SGMRA, the
     /// gate classifier.
+    ///
+    /// With `critic = centralised` the value loss is the centralised critic's and the gate
+    /// has no loss (its label is the shared head's, which is then not trained); with `ma2cl`
+    /// its contrastive loss is added, masks drawn from stream `aux_stream` of a generator
+    /// seeded by the update count (not from the shuffling stream, which MA2CL leaves as it is).
     fn minibatch_loss(
         &self,
         mb: &Minibatch,
         context: &BatchContext<'_>,
+        aux_stream: u64,
     ) -> Result<MinibatchLoss, LearnerError> {
-        let out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
+        let out = self
+            .net
+            .forward_acting(&mb.inputs, &mb.h0, &mb.plan, mb.actor_noise.as_ref())?;
         let n = mb.plan.n_entries() as i64;
         let (lp, ent) = log_prob_and_entropy(&out.logits, &mb.action)?;
         let mask = Tensor::ones([n], (Kind::Float, self.device));
+        let value = match (&self.central, &mb.central_state) {
+            (Some(critic), Some(state)) => critic.forward(state),
+            _ => out.value.shallow_clone(),
+        };
         let inner = inner_loss(
             &context.inner,
             &lp,
             &mb.log_prob,
             &mb.advantage,
-            &out.value,
+            &value,
             &mb.value,
             &mb.returns,
             &ent,
@@ -919,10 +1100,24 @@ impl Learner {
         } else {
             None
         };
-        let gate_loss =
-            gate_classifier_loss(&out.gate_prob, &out.value_comm, &out.value_nocomm, &mask);
-        let total = self.config.outer.combine(&inner.total, sgmra.as_ref())? + &gate_loss;
+        let gate_loss = if self.central.is_some() {
+            Tensor::zeros([], (Kind::Float, self.device))
+        } else {
+            gate_classifier_loss(&out.gate_prob, &out.value_comm, &out.value_nocomm, &mask)
+        };
+        let mut total = self.config.outer.combine(&inner.total, sgmra.as_ref())? + &gate_loss;
+        let mut ma2cl_loss = 0.0;
+        if let (Some(aux), Some(config)) = (&self.ma2cl, &self.config.ma2cl) {
+            let mut rng = ChaCha8Rng::seed_from_u64(self.updates);
+            rng.set_stream(aux_stream);
+            if let Some(loss) = aux.loss(&out.thought, &mb.slot_action, config, &mut rng) {
+                ma2cl_loss = loss.double_value(&[]);
+                // Out of place: `+=` on a tensor in the graph would be an in-place op.
+                total = &total + loss * config.coef;
+            }
+        }
         Ok(MinibatchLoss {
+            ma2cl: ma2cl_loss,
             policy: inner.policy.double_value(&[]),
             value: inner.value.double_value(&[]),
             entropy: inner.entropy.double_value(&[]),
@@ -1031,7 +1226,7 @@ impl Learner {
                 if mb.plan.n_entries() == 0 {
                     continue; // no vessel acted in these chunks: nothing to learn
                 }
-                let loss = self.minibatch_loss(&mb, &context)?;
+                let loss = self.minibatch_loss(&mb, &context, count as u64)?;
                 split(&mut seconds.forward);
                 let total = loss.total.double_value(&[]);
                 if !total.is_finite() {
@@ -1058,6 +1253,7 @@ impl Learner {
                 stats.clip_fraction += loss.clip_fraction;
                 stats.gate_loss += loss.gate;
                 stats.sgmra_loss += loss.sgmra;
+                stats.ma2cl_loss += loss.ma2cl;
                 if self.config.outer.uses_sgmra() {
                     stats.quantile = loss.quantile;
                     stats.cvar = loss.cvar;
@@ -1078,6 +1274,7 @@ impl Learner {
             &mut stats.clip_fraction,
             &mut stats.gate_loss,
             &mut stats.sgmra_loss,
+            &mut stats.ma2cl_loss,
             &mut stats.grad_norm,
         ] {
             *x /= count;
@@ -1115,10 +1312,14 @@ impl Learner {
             .max()
             .unwrap_or(1);
         let proximal = self.proximal(batch, max_len)?;
+        let central = self.central_values(batch)?;
         let targets: Vec<Vec<ChunkTargets>> = batch
             .iter()
+            .enumerate()
             .zip(&proximal)
-            .map(|(m, p)| self.targets(m, p.as_deref()))
+            .map(|((mi, m), p)| {
+                self.targets(m, p.as_deref(), central.as_ref().map(|c| c[mi].as_slice()))
+            })
             .collect::<Result<_, _>>()?;
         let chunk_ids: Vec<(usize, usize)> = batch
             .iter()
@@ -1265,6 +1466,8 @@ mod tests_support {
             thought_dim: 8,
             gru_hidden: HIDDEN,
             attention_dim: 4,
+            attention_heads: 1,
+            noisy_actor: false,
         }
     }
 
@@ -1548,7 +1751,7 @@ mod tests {
             assert!(
                 compact.plan.n_entries() > 0 && compact.plan.n_entries() == full.plan.n_entries()
             );
-            let masked = learner.minibatch_loss(&compact, &context).unwrap();
+            let masked = learner.minibatch_loss(&compact, &context, 0).unwrap();
             let (dense, dense_policy) = dense_loss(&learner, &batch, &full, &context);
             let (a, b) = (masked.total.double_value(&[]), dense.double_value(&[]));
             assert!(
@@ -1585,8 +1788,8 @@ mod tests {
             .iter()
             .map(|c| (c.behaviour_log_prob.clone(), c.behaviour_value.clone()))
             .collect();
-        let plain = learner.targets(m, None).unwrap();
-        let corrected = learner.targets(m, Some(&behaviour)).unwrap();
+        let plain = learner.targets(m, None, None).unwrap();
+        let corrected = learner.targets(m, Some(&behaviour), None).unwrap();
         for (p, c) in plain.iter().zip(&corrected) {
             assert_eq!(p.advantage, c.advantage);
             assert_eq!(p.returns, c.returns);

@@ -188,7 +188,21 @@ pub struct PolicyNet {
     gru_bias_hh: Tensor,
     policy_head: nn::Linear,
     value_head: nn::Linear,
+    /// With `noisy_actor`: NoisyNet's noise scales of the policy head (weight `[A, H]`, bias
+    /// `[A]`), in the actor's parameter group.
+    policy_head_sigma: Option<(Tensor, Tensor)>,
 }
+
+/// NoisyNet's noise of every acting entry of a [`PolicyNet::forward_acting`] call: f(ε_in)
+/// `[N, H]` and f(ε_out) `[N, A]` (`sacmrl_infer::actor_noise` of each entry's task and slot).
+#[derive(Debug)]
+pub struct ActingNoise {
+    pub input: Tensor,
+    pub output: Tensor,
+}
+
+/// Fortunato et al.'s σ₀ for factorised noise: every σ starts at σ₀ / √fan_in.
+const NOISY_SIGMA0: f64 = 0.5;
 
 impl PolicyNet {
     /// Creates the parameters under `path`.
@@ -273,6 +287,15 @@ impl PolicyNet {
                 1,
                 Default::default(),
             ),
+            policy_head_sigma: config.noisy_actor.then(|| {
+                let head = path.set_group(PARAM_GROUP_ACTOR).sub("policy_head");
+                let sigma = nn::Init::Const(NOISY_SIGMA0 / (config.gru_hidden as f64).sqrt());
+                let actions = dim(config.n_actions);
+                (
+                    head.var("weight_sigma", &[actions, hidden], sigma),
+                    head.var("bias_sigma", &[actions], sigma),
+                )
+            }),
             config,
         })
     }
@@ -303,7 +326,7 @@ impl PolicyNet {
                 .expect("every biased layer was built with a bias")
                 .shallow_clone()
         };
-        vec![
+        let mut parameters = vec![
             (ENCODER_FC1_WEIGHT, self.encoder_fc1.ws.shallow_clone()),
             (ENCODER_FC1_BIAS, bias(&self.encoder_fc1)),
             (ENCODER_FC2_WEIGHT, self.encoder_fc2.ws.shallow_clone()),
@@ -321,7 +344,12 @@ impl PolicyNet {
             (POLICY_HEAD_BIAS, bias(&self.policy_head)),
             (VALUE_HEAD_WEIGHT, self.value_head.ws.shallow_clone()),
             (VALUE_HEAD_BIAS, bias(&self.value_head)),
-        ]
+        ];
+        if let Some((weight, bias)) = &self.policy_head_sigma {
+            parameters.push((POLICY_HEAD_WEIGHT_SIGMA, weight.shallow_clone()));
+            parameters.push((POLICY_HEAD_BIAS_SIGMA, bias.shallow_clone()));
+        }
+        parameters
     }
 
     /// The initiation gate's parameters (weight `[1, T]`, bias `[1]`), trained by
@@ -498,11 +526,15 @@ impl PolicyNet {
     /// fused multi-step GRU over each pass of active runs (see [`ActingPlan`]); the gate labels
     /// (`value_comm`, `value_nocomm`) are one batched GRU-cell evaluation after it, from the
     /// recorded states before each acting step.
+    ///
+    /// `noise`, with a `noisy_actor` network, is the NoisyNet noise each acting entry was
+    /// acted with; without it the logits are the mean head's (as in evaluation).
     pub fn forward_acting(
         &self,
         inputs: &SequenceInputs,
         h0: &Tensor,
         plan: &ActingPlan,
+        noise: Option<&ActingNoise>,
     ) -> Result<ActingOutput, ModelError> {
         let size = inputs.obs.size();
         if size.len() != 4 || size[3] != self.config.obs_dim as i64 {
@@ -571,7 +603,14 @@ impl PolicyNet {
             .index_select(0, &rows); // [R, H]
 
         let (h_acting, h_prev) = self.recur_runs(&integrated, &h0_rows, plan); // [N, H] each
-        let logits = h_acting.apply(&self.policy_head);
+        let mut logits = h_acting.apply(&self.policy_head);
+        if let (Some((sigma_w, sigma_b)), Some(noise)) = (&self.policy_head_sigma, noise) {
+            let input = noise.input.to_device(device);
+            let output = noise.output.to_device(device);
+            // Out of place: `+=` on a tensor in the graph would be an in-place op.
+            logits =
+                &logits + ((&h_acting * input).matmul(&sigma_w.transpose(0, 1)) + sigma_b) * output;
+        }
         let value = h_acting.apply(&self.value_head).squeeze_dim(-1);
         let gate_prob = at_entries(&on_rows(&gate_prob, 1), 1).squeeze_dim(-1);
 
@@ -590,6 +629,7 @@ impl PolicyNet {
             )
         });
         Ok(ActingOutput {
+            thought,
             logits,
             value,
             value_comm,
@@ -674,18 +714,28 @@ impl PolicyNet {
 
     /// `c_i = Σ_j softmax_j(q_i·k_j / √attention_dim) v_j` over the allowed j; 0 for a vessel
     /// with no neighbour. `thought` `[B, V, T]`, `comm_mask` `[B, V, V]` → `[B, V, T]`.
+    ///
+    /// With `attention_heads` = h > 1: queries, keys and messages split into h heads, one
+    /// softmax per head, the heads' contexts concatenated.
     fn attention_context(&self, thought: &Tensor, comm_mask: &Tensor) -> Tensor {
-        let query = thought.apply(&self.query); // [B, V, att]
-        let key = thought.apply(&self.key); // [B, V, att]
-        let message = thought.apply(&self.value); // [B, V, T]
-        let allowed = comm_mask.gt(0.5); // [B, V, V] bool
-        let scores =
-            query.matmul(&key.transpose(-1, -2)) / (self.config.attention_dim as f64).sqrt();
+        let heads = self.config.attention_heads as i64;
+        let size = thought.size();
+        let (b, v) = (size[0], size[1]);
+        let split = |x: Tensor| x.reshape([b, v, heads, -1]).transpose(1, 2); // [B, h, V, d]
+        let query = split(thought.apply(&self.query));
+        let key = split(thought.apply(&self.key));
+        let message = split(thought.apply(&self.value));
+        let allowed = comm_mask.gt(0.5).unsqueeze(1); // [B, 1, V, V] bool
+        let head_dim = (self.config.attention_dim as i64 / heads) as f64;
+        let scores = query.matmul(&key.transpose(-1, -2)) / head_dim.sqrt(); // [B, h, V, V]
         let weights = scores
             .masked_fill(&allowed.logical_not(), MASKED_SCORE)
             .softmax(-1, Kind::Float)
-            * allowed.to_kind(Kind::Float); // [B, V, V]
-        weights.matmul(&message)
+            * allowed.to_kind(Kind::Float);
+        weights
+            .matmul(&message) // [B, h, V, T/h]
+            .transpose(1, 2)
+            .reshape([b, v, -1])
     }
 
     /// [`PolicyNet::attention_context`] for the `rows` (`b·V + v`) only: `thought`
@@ -700,24 +750,36 @@ impl PolicyNet {
     ) -> Tensor {
         let size = thought.size();
         let (n_steps, n_envs, n_vessels) = (size[0], size[1], size[2]);
+        let heads = self.config.attention_heads as i64;
+        let n_rows = rows.size()[0];
         let query = thought
             .apply(&self.query)
             .reshape([n_steps, n_envs * n_vessels, -1])
-            .index_select(1, rows); // [S, R, att]
+            .index_select(1, rows)
+            .reshape([n_steps, n_rows, 1, heads, -1]); // [S, R, 1, h, att/h]
         let env_of_row = rows.floor_divide_scalar(n_vessels); // [R]
-        let key = thought.apply(&self.key).index_select(1, &env_of_row); // [S, R, V, att]
-        let message = thought.apply(&self.value).index_select(1, &env_of_row); // [S, R, V, T]
+        let key = thought
+            .apply(&self.key)
+            .index_select(1, &env_of_row)
+            .reshape([n_steps, n_rows, n_vessels, heads, -1]); // [S, R, V, h, att/h]
+        let message = thought
+            .apply(&self.value)
+            .index_select(1, &env_of_row)
+            .reshape([n_steps, n_rows, n_vessels, heads, -1]); // [S, R, V, h, T/h]
         let allowed = comm_mask
             .reshape([n_steps, n_envs * n_vessels, n_vessels])
             .index_select(1, rows)
-            .gt(0.5); // [S, R, V]
-        let scores = (query.unsqueeze(2) * key).sum_dim_intlist(-1, false, Kind::Float)
-            / (self.config.attention_dim as f64).sqrt(); // [S, R, V]
+            .gt(0.5)
+            .unsqueeze(-1); // [S, R, V, 1]
+        let head_dim = (self.config.attention_dim as i64 / heads) as f64;
+        let scores = (query * key).sum_dim_intlist(-1, false, Kind::Float) / head_dim.sqrt(); // [S, R, V, h]
         let weights = scores
             .masked_fill(&allowed.logical_not(), MASKED_SCORE)
-            .softmax(-1, Kind::Float)
-            * allowed.to_kind(Kind::Float); // [S, R, V]
-        (weights.unsqueeze(-1) * message).sum_dim_intlist(2, false, Kind::Float) // [S, R, T]
+            .softmax(2, Kind::Float)
+            * allowed.to_kind(Kind::Float); // [S, R, V, h]
+        (weights.unsqueeze(-1) * message)
+            .sum_dim_intlist(2, false, Kind::Float) // [S, R, h, T/h]
+            .reshape([n_steps, n_rows, -1]) // [S, R, T]
     }
 
     /// PyTorch's GRU cell (gates r, z, n; `b_hn` inside the reset product) on every slot:
@@ -947,6 +1009,8 @@ impl ActingPlan {
 /// [`StepOutput`]'s meanings.
 #[derive(Debug)]
 pub struct ActingOutput {
+    /// `[S, B, V, T]` every slot's thought (the encoder's output), with gradient.
+    pub thought: Tensor,
     pub logits: Tensor,
     pub value: Tensor,
     pub value_comm: Tensor,
@@ -1006,6 +1070,8 @@ mod tests {
             thought_dim: 8,
             gru_hidden: 7,
             attention_dim: 4,
+            attention_heads: 1,
+            noisy_actor: false,
         }
     }
 

@@ -19,9 +19,22 @@ fn config() -> ModelConfig {
 /// is scaled up 100× from its near-uniform initialisation so the logits are O(1) and their
 /// comparison means something.
 fn network() -> (nn::VarStore, PolicyNet) {
+    network_for(config())
+}
+
+/// MSCCADRL's network: four attention heads and a NoisyNet actor head.
+fn msccadrl_config() -> ModelConfig {
+    ModelConfig {
+        attention_heads: 4,
+        noisy_actor: true,
+        ..config()
+    }
+}
+
+fn network_for(config: ModelConfig) -> (nn::VarStore, PolicyNet) {
     let vs = nn::VarStore::new(Device::Cpu);
     let mut net = sacmrl_learner::with_seeded_torch_rng(20240611, || {
-        PolicyNet::new(&vs.root(), config()).unwrap()
+        PolicyNet::new(&vs.root(), config).unwrap()
     });
     let mut weights = net.export_weights(5).unwrap();
     for value in &mut weights.tensors.get_mut("gate.weight").unwrap().data {
@@ -104,11 +117,95 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn pure_rust_policy_matches_tch_over_chained_steps() {
-    let (_vs, net) = network();
+    chained_parity(config());
+}
+
+#[test]
+fn multi_head_attention_matches_tch_over_chained_steps() {
+    chained_parity(msccadrl_config());
+}
+
+/// A NoisyNet head's noise: the worker's logits (`Policy::add_actor_noise`) equal the
+/// learner's (`forward_acting` with the same `actor_noise` draws), and the noise moves them.
+#[test]
+fn noisy_actor_logits_match_tch() {
+    use sacmrl_learner::model::{ActingNoise, ActingPlan};
+    let (_vs, net) = network_for(msccadrl_config());
+    let inputs = sequence_inputs();
+    let first = inputs.step(0);
+    let one = |t: &Tensor| t.unsqueeze(0);
+    let seq = SequenceInputs {
+        obs: one(&first.obs),
+        prev_action: one(&first.prev_action),
+        prev_reward: one(&first.prev_reward),
+        prev_done: one(&first.prev_done),
+        comm_mask: one(&first.comm_mask),
+    };
+    let n = (N_ENVS * N_VESSELS) as usize;
+    let (hidden, n_actions) = (config().gru_hidden, config().n_actions);
+    let h0 = net.initial_hidden(N_ENVS, N_VESSELS);
+    let rows: Vec<i64> = (0..n as i64).collect();
+    let plan = ActingPlan::new(1, &rows, &vec![true; n]);
+    let noise: Vec<sacmrl_infer::ActorNoise> = (0..n)
+        .map(|slot| sacmrl_infer::actor_noise(42, slot % N_VESSELS as usize, hidden, n_actions))
+        .collect();
+    let flat = |f: &dyn Fn(&sacmrl_infer::ActorNoise) -> &Vec<f32>, width: usize| {
+        let v: Vec<f32> = noise.iter().flat_map(|x| f(x).clone()).collect();
+        Tensor::from_slice(&v).view([n as i64, width as i64])
+    };
+    let acting_noise = ActingNoise {
+        input: flat(&|x| &x.input, hidden),
+        output: flat(&|x| &x.output, n_actions),
+    };
+    let tch_noisy = tch::no_grad(|| {
+        net.forward_acting(&seq, &h0, &plan, Some(&acting_noise))
+            .unwrap()
+    });
+    let tch_mean = tch::no_grad(|| net.forward_acting(&seq, &h0, &plan, None).unwrap());
+
+    let policy = Policy::new(&net.export_weights(3).unwrap()).unwrap();
+    let (obs, prev_action, prev_reward, prev_done, comm_mask) = (
+        to_vec_f32(&first.obs),
+        to_vec_i64(&first.prev_action),
+        to_vec_f32(&first.prev_reward),
+        to_vec_f32(&first.prev_done),
+        to_vec_f32(&first.comm_mask),
+    );
+    let step_inputs = sacmrl_infer::StepInputs {
+        n_envs: N_ENVS as usize,
+        n_vessels: N_VESSELS as usize,
+        obs: &obs,
+        prev_action: &prev_action,
+        prev_reward: &prev_reward,
+        prev_done: &prev_done,
+        comm_mask: &comm_mask,
+    };
+    let mut out = StepOutputs::new();
+    policy
+        .forward_step(&step_inputs, &policy.initial_hidden(n), &mut out)
+        .unwrap();
+    let mean = out.logits().to_vec();
+    assert!(max_abs_diff(&mean, &to_vec_f32(&tch_mean.logits)) <= TOLERANCE);
+    for (slot, noise) in noise.iter().enumerate() {
+        policy.add_actor_noise(&mut out, slot, noise);
+    }
+    let noisy_diff = max_abs_diff(out.logits(), &to_vec_f32(&tch_noisy.logits));
+    assert!(
+        noisy_diff <= TOLERANCE,
+        "noisy logits differ by {noisy_diff}"
+    );
+    assert!(
+        max_abs_diff(out.logits(), &mean) > 1e-3,
+        "the noise did not move the logits"
+    );
+}
+
+fn chained_parity(config: ModelConfig) {
+    let (_vs, net) = network_for(config.clone());
     let inputs = sequence_inputs();
     let h0 = sacmrl_learner::with_seeded_torch_rng(8, || {
         Tensor::randn(
-            [N_ENVS, N_VESSELS, config().gru_hidden as i64],
+            [N_ENVS, N_VESSELS, config.gru_hidden as i64],
             (Kind::Float, Device::Cpu),
         ) * 0.5
     });

@@ -1,4 +1,5 @@
-//! Figures for sacmrl: path diagrams (the paper's Fig. 7) and training curves (Fig. 4), written
+//! Figures for sacmrl: path diagrams (the paper's Fig. 7), training curves (Fig. 4) and bar
+//! charts of collision counts (Figs. 6 and 8), written
 //! as PNG or SVG with plotters.
 //!
 //! Design decisions:
@@ -25,6 +26,7 @@
 //! Non-goals: interactive or animated figures, styling options beyond what the paper's figures
 //! need, and statistics beyond the moving-window smoothing used for reward curves.
 
+mod bar_chart;
 mod bitmap_text;
 mod error;
 pub mod font;
@@ -32,6 +34,7 @@ mod line_chart;
 mod path_diagram;
 mod style;
 
+pub use bar_chart::{Bar, BarChart, BarSeries, write_bar_chart_png, write_bar_chart_svg};
 pub use error::{FontLoadError, RenderError};
 pub use font::ensure_font_registered;
 pub use line_chart::{

@@ -9,7 +9,9 @@ use plotters::prelude::*;
 use crate::bitmap_text::BitmapBackendWithText;
 use crate::error::{RenderError, check_output_dir, draw_error};
 use crate::font::ensure_font_registered;
-use crate::style::{GRID_BOLD, GRID_LIGHT, TEXT, format_number, px, series_colour, text_style};
+use crate::style::{
+    GRID_BOLD, GRID_LIGHT, TEXT, check_chart_size, format_number, px, series_colour, text_style,
+};
 
 /// One named curve. `band`, when given, is a shaded region `(x, lo, hi)` drawn under the line
 /// in the same colour (e.g. mean ± one standard deviation); its x values must not decrease.
@@ -168,8 +170,6 @@ fn band_columns(
 }
 
 const FIGURE: &str = "line chart";
-const MIN_SIDE_PX: u32 = 200;
-const MAX_SIDE_PX: u32 = 10_000;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Ranges {
@@ -185,19 +185,7 @@ fn prepare(
     width_px: u32,
     height_px: u32,
 ) -> Result<Ranges, RenderError> {
-    for (what, value_px) in [
-        ("line chart width", width_px),
-        ("line chart height", height_px),
-    ] {
-        if !(MIN_SIDE_PX..=MAX_SIDE_PX).contains(&value_px) {
-            return Err(RenderError::ImageSize {
-                what,
-                value_px,
-                min_px: MIN_SIDE_PX,
-                max_px: MAX_SIDE_PX,
-            });
-        }
-    }
+    check_chart_size("line chart width", "line chart height", width_px, height_px)?;
     let ranges = data_ranges(chart)?;
     ensure_font_registered()?;
     check_output_dir(path)?;

@@ -102,6 +102,29 @@ pub(crate) fn svg_texts(svg: &str) -> Vec<String> {
         .collect()
 }
 
+/// Smallest and largest side of a chart image, in pixels.
+pub(crate) const CHART_SIDE_PX: std::ops::RangeInclusive<u32> = 200..=10_000;
+
+/// Checks a chart's size against [`CHART_SIDE_PX`]; `what` names the figure ("line chart").
+pub(crate) fn check_chart_size(
+    width_what: &'static str,
+    height_what: &'static str,
+    width_px: u32,
+    height_px: u32,
+) -> Result<(), crate::RenderError> {
+    for (what, value_px) in [(width_what, width_px), (height_what, height_px)] {
+        if !CHART_SIDE_PX.contains(&value_px) {
+            return Err(crate::RenderError::ImageSize {
+                what,
+                value_px,
+                min_px: *CHART_SIDE_PX.start(),
+                max_px: *CHART_SIDE_PX.end(),
+            });
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -183,6 +183,9 @@ struct EnvState {
     recording: Recording,
     /// Set by the scenario source when the task's last episode ended and a new task began.
     next_task: Option<TaskSpec>,
+    /// With a `noisy_actor` policy: the task the noise below was drawn for, and each vessel
+    /// slot's NoisyNet noise (`sacmrl_infer::actor_noise`, what the learner recomputes).
+    noise: Option<(u64, Vec<sacmrl_infer::ActorNoise>)>,
 }
 
 /// The scenario source the environment calls on episode ends: the same task until its K
@@ -293,6 +296,7 @@ impl RolloutWorker {
                 episodes: Vec::new(),
                 recording: Recording::default(),
                 next_task: None,
+                noise: None,
             })
             .collect();
         Ok(Self {
@@ -374,6 +378,26 @@ impl RolloutWorker {
         let n_actions = self.policy.config().n_actions;
         let version = self.policy.policy_version();
         let greedy = self.config.action_selection == ActionSelection::Greedy;
+        if self.policy.config().noisy_actor && !greedy {
+            // NoisyNet exploration: the head's noise, one draw per task and vessel.
+            for (e, state) in self.states.iter_mut().enumerate() {
+                let task = state.task.task_id;
+                if state.noise.as_ref().is_none_or(|(t, _)| *t != task) {
+                    let noise = (0..v_n)
+                        .map(|v| sacmrl_infer::actor_noise(task, v, h_dim, n_actions))
+                        .collect();
+                    state.noise = Some((task, noise));
+                }
+                let (_, noise) = state.noise.as_ref().expect("drawn above");
+                for (v, noise) in noise.iter().enumerate() {
+                    let slot = e * v_n + v;
+                    if self.env_out.agent_active[slot] {
+                        self.policy
+                            .add_actor_noise(&mut self.policy_out, slot, noise);
+                    }
+                }
+            }
+        }
         for slot in 0..n_envs * v_n {
             if self.env_out.agent_active[slot] {
                 let logits = &self.policy_out.logits()[slot * n_actions..(slot + 1) * n_actions];
@@ -718,6 +742,13 @@ mod tests {
     }
 
     fn setup(episodes: u32) -> (RolloutWorker, Sched) {
+        setup_with(episodes, |m| m)
+    }
+
+    fn setup_with(
+        episodes: u32,
+        model: impl FnOnce(ModelConfig) -> ModelConfig,
+    ) -> (RolloutWorker, Sched) {
         let env = EnvConfig::default();
         let config = TaskConfig {
             generator: "water-area-a".into(),
@@ -728,7 +759,7 @@ mod tests {
         let sched = Scheduler::new(config, &toml::Table::new(), env.clone(), 1).unwrap();
         let max_v = sched.max_vessels();
         let mut sched = Sched(sched);
-        let model = ModelConfig::with_defaults(env.obs_dim());
+        let model = model(ModelConfig::with_defaults(env.obs_dim()));
         let weights =
             PolicyWeights::random_uniform(model, 0, 0.1, &mut ChaCha8Rng::seed_from_u64(3))
                 .unwrap();
@@ -801,6 +832,62 @@ mod tests {
                 "{rewards} vs {agent_returns}"
             );
         }
+    }
+
+    /// With a NoisyNet actor head the behaviour log-probs are those of the noisy logits, with
+    /// the noise of the chunk's task and the vessel's slot (what the learner recomputes).
+    #[test]
+    fn a_noisy_actor_acts_with_the_noise_of_its_task_and_slot() {
+        let (mut worker, mut sched) = setup_with(1, |m| ModelConfig {
+            noisy_actor: true,
+            ..m
+        });
+        let mut done = Vec::new();
+        while done.is_empty() {
+            done.extend(worker.step(&mut sched).unwrap());
+        }
+        let policy = worker.policy.clone();
+        let c = &done[0].chunks[0];
+        let (v_n, h_dim, a_n) = (c.n_vessels, c.hidden, policy.config().n_actions);
+        let mut h = c.h0.clone();
+        let mut out = StepOutputs::new();
+        let (mut checked, mut moved) = (0, 0);
+        for t in 0..c.steps {
+            let sv = t * v_n..(t + 1) * v_n;
+            let inputs = StepInputs {
+                n_envs: 1,
+                n_vessels: v_n,
+                obs: &c.obs[t * v_n * c.obs_dim..(t + 1) * v_n * c.obs_dim],
+                prev_action: &c.prev_action[sv.clone()],
+                prev_reward: &c.prev_reward[sv.clone()],
+                prev_done: &c.prev_done[sv.clone()],
+                comm_mask: &c.comm_mask[t * v_n * v_n..(t + 1) * v_n * v_n],
+            };
+            policy.forward_step(&inputs, &h, &mut out).unwrap();
+            let mean = out.logits().to_vec();
+            for v in 0..v_n {
+                if c.active[t * v_n + v] > 0.5 {
+                    let noise = sacmrl_infer::actor_noise(c.task_id, v, h_dim, a_n);
+                    policy.add_actor_noise(&mut out, v, &noise);
+                    let logits = &out.logits()[v * a_n..(v + 1) * a_n];
+                    let mut lps = vec![0f32; a_n];
+                    sacmrl_infer::log_softmax(logits, &mut lps);
+                    let lp = lps[c.action[t * v_n + v] as usize];
+                    assert!(
+                        (lp - c.behaviour_log_prob[t * v_n + v]).abs() < 1e-5,
+                        "step {t}"
+                    );
+                    moved += usize::from(logits != &mean[v * a_n..(v + 1) * a_n]);
+                    checked += 1;
+                    h[v * h_dim..(v + 1) * h_dim]
+                        .copy_from_slice(&out.h_next()[v * h_dim..(v + 1) * h_dim]);
+                }
+            }
+        }
+        assert!(
+            checked > 0 && moved == checked,
+            "{checked} checked, {moved} moved"
+        );
     }
 
     #[test]

@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use sacmrl_config::PolicyUpdate;
 use sacmrl_config::objectives::OuterCombination;
+use sacmrl_config::{Critic, PolicyUpdate};
 use sacmrl_train::trainer::checkpoint_weights;
 use sacmrl_train::{EvalController, TrainConfig, evaluate, generate_maps, train};
 
@@ -69,4 +69,47 @@ fn trpo_learns_the_crossing_task() {
     config.learner.policy_update = preset.learner.policy_update;
     let success = crossing_success(&config);
     assert!(success >= 0.8, "TRPO success {success} < 0.8");
+}
+
+/// The crossing task with the centralised critic, MA2CL and the communication range of
+/// `preset` (`mappo.toml` or `ma2cl.toml`).
+fn crossing_as(preset: &str) -> TrainConfig {
+    let mut config = crossing_without_meta_learning();
+    config.name = format!("{preset}-crossing");
+    let preset =
+        TrainConfig::load(&repo_root().join(format!("configs/presets/{preset}.toml"))).unwrap();
+    assert!(matches!(preset.learner.critic, Critic::Centralised { .. }));
+    config.learner.critic = preset.learner.critic;
+    config.learner.ma2cl = preset.learner.ma2cl;
+    config.worker.comm_range_m = preset.worker.comm_range_m;
+    config
+}
+
+#[test]
+fn mappo_learns_the_crossing_task() {
+    let config = crossing_as("mappo");
+    assert!(config.learner.ma2cl.is_none());
+    let success = crossing_success(&config);
+    assert!(success >= 0.8, "MAPPO success {success} < 0.8");
+}
+
+#[test]
+fn ma2cl_learns_the_crossing_task() {
+    let config = crossing_as("ma2cl");
+    assert!(config.learner.ma2cl.is_some());
+    let success = crossing_success(&config);
+    assert!(success >= 0.8, "MA2CL success {success} < 0.8");
+}
+
+#[test]
+fn msccadrl_learns_the_crossing_task() {
+    let mut config = crossing_without_meta_learning();
+    config.name = "msccadrl-crossing".into();
+    let preset = TrainConfig::load(&repo_root().join("configs/presets/msccadrl.toml")).unwrap();
+    assert!(preset.model.noisy_actor && preset.model.attention_heads > 1);
+    config.model.attention_heads = preset.model.attention_heads;
+    config.model.noisy_actor = preset.model.noisy_actor;
+    config.learner.inner = preset.learner.inner.clone();
+    let success = crossing_success(&config);
+    assert!(success >= 0.8, "MSCCADRL success {success} < 0.8");
 }

@@ -9,6 +9,7 @@
 mod bench;
 mod bench_net;
 mod cluster;
+mod experiment;
 mod export;
 mod files;
 mod scenario_cmd;
@@ -47,6 +48,10 @@ enum Command {
     /// Evaluate a policy or a scripted controller on fixed or random maps; `eval suite` runs
     /// every evaluation family for several controllers side by side.
     Eval(train_cmd::EvalArgs),
+    /// The paper's experiments: every arm and seed trained, evaluated, fine-tuned and
+    /// reported (`experiment paper`).
+    #[command(subcommand)]
+    Experiment(experiment::ExperimentCommand),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -82,6 +87,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train_cmd::run_train(args),
         Command::Finetune(args) => train_cmd::run_finetune(args),
         Command::Eval(args) => train_cmd::run_eval(args),
+        Command::Experiment(cmd) => experiment::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Export(args) => export::run(args),
         Command::Status(args) => cluster::run_status(args),

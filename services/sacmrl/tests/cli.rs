@@ -569,3 +569,132 @@ fn finetune_starts_from_the_given_policy() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("run.init_from"), "{err}");
 }
+
+/// `sacmrl experiment paper` at the small budget: every arm × 2 seeds trained, evaluated,
+/// fine-tuned and reported; a training that was interrupted is resumed, and a second run does
+/// only what is missing.
+#[test]
+fn experiment_paper_small_budget_runs_every_arm_resumes_and_reports() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("paper");
+    let dir_s = dir.to_str().unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "experiment",
+            "paper",
+            "--budget",
+            "small",
+            "--seeds",
+            "2",
+            "--jobs",
+            "2",
+            "--out",
+            dir_s,
+        ];
+        args.extend_from_slice(extra);
+        let o = sacmrl(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    // An interrupted training: SACMRL seed 1 stopped after 1 of its 3 updates. The experiment
+    // writes the same config, so a training of it is what the experiment would have left.
+    let arms = ["sacmrl", "sacmrl-ts", "msccadrl", "trpo", "mappo", "ma2cl"];
+    let first = run(&["--arms", "sacmrl", "--report-only"]);
+    assert!(first.contains("report:"), "{first}");
+    let seed1 = dir.join("arms/sacmrl/seed-1");
+    std::fs::create_dir_all(&seed1).unwrap();
+    let train_toml = seed1.join("train.toml");
+    std::fs::write(
+        &train_toml,
+        format!(
+            "base = {:?}\nname = \"sacmrl\"\n[task]\ngenerator = \"water-area-a\"\n[learner]\n\
+             torch_threads = 1\nmeta_rollouts_per_update = 4\nepochs = 1\nminibatch_chunks = 8\n\
+             [worker]\nn_envs = 4\n[run]\nupdates = 1\ncheckpoint_every_updates = 1\n",
+            repo_root()
+                .join("configs/presets/sacmrl.toml")
+                .display()
+                .to_string()
+        ),
+    )
+    .unwrap();
+    let o = sacmrl(&[
+        "train",
+        "--config",
+        train_toml.to_str().unwrap(),
+        "--seed",
+        "1",
+        "--out",
+        seed1.join("train").to_str().unwrap(),
+        "--in-process",
+        "--no-eval",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let log = run(&[]);
+    for arm in arms {
+        for seed in [1, 2] {
+            for stage in ["train", "eval-high-risk", "eval-a", "finetune", "eval-b"] {
+                assert!(
+                    log.contains(&format!("{arm} seed {seed}: {stage} done")),
+                    "{arm} {seed} {stage}: {log}"
+                );
+            }
+        }
+    }
+    // The interrupted training went on to the budget's 3 updates from its checkpoint.
+    let csv = std::fs::read_to_string(seed1.join("train/training.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
+    let train_log = std::fs::read_to_string(seed1.join("train.log")).unwrap();
+    let command = train_log.lines().next().unwrap();
+    assert!(
+        command.starts_with("$ sacmrl train --resume") && command.contains("--updates 3"),
+        "{train_log}"
+    );
+
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    for needle in [
+        "## The paper's claims",
+        "Table 2: SACMRL has the highest",
+        "## Table 2",
+        "## Table 3",
+        "| MSCCADRL |",
+        "| MA2CL |",
+        "-240.75",
+        "figures/fig4-meta-training.png",
+        "figures/fig6-high-risk-collisions.png",
+        "figures/fig8-ablation-collisions.png",
+        "figures/fig7-trpo.png",
+        "| SACMRL | 2 of 2 |",
+    ] {
+        assert!(report.contains(needle), "report lacks {needle}:\n{report}");
+    }
+    for fig in [
+        "fig4-meta-training",
+        "fig5-meta-testing",
+        "fig6-high-risk-collisions",
+        "fig8-ablation-collisions",
+        "fig7-sacmrl",
+        "fig7-ma2cl",
+    ] {
+        for ext in ["png", "svg"] {
+            let f = dir.join("figures").join(format!("{fig}.{ext}"));
+            assert!(
+                std::fs::metadata(&f)
+                    .map(|m| m.len() > 1000)
+                    .unwrap_or(false),
+                "{}",
+                f.display()
+            );
+        }
+    }
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary.as_array().unwrap().len(), arms.len());
+    assert!(summary[0]["table2"]["mean"].is_number(), "{summary}");
+
+    // Run again: nothing is left to do but the one evaluation whose result was removed.
+    std::fs::remove_file(dir.join("arms/trpo/seed-2/eval-a.done")).unwrap();
+    let again = run(&[]);
+    assert_eq!(again.matches(" done in ").count(), 1, "{again}");
+    assert!(again.contains("trpo seed 2: eval-a done"), "{again}");
+}

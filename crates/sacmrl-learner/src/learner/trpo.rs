@@ -86,7 +86,9 @@ impl Learner {
         advantage_scale: f64,
         entropy_coef: f64,
     ) -> Result<(Tensor, Tensor, Tensor), LearnerError> {
-        let out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
+        let out = self
+            .net
+            .forward_acting(&mb.inputs, &mb.h0, &mb.plan, mb.actor_noise.as_ref())?;
         let (log_prob, entropy) = log_prob_and_entropy(&out.logits, &mb.action)?;
         let advantage = (&mb.advantage - advantage_mean) * advantage_scale;
         let ratio = (log_prob - &mb.log_prob).exp();
@@ -113,7 +115,9 @@ impl Learner {
             .sum();
         let mut acc: Vec<Tensor> = v.iter().map(|t| t * damping).collect();
         for (mb, old_logits) in fisher {
-            let out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
+            let out =
+                self.net
+                    .forward_acting(&mb.inputs, &mb.h0, &mb.plan, mb.actor_noise.as_ref())?;
             let kl = kl_sum(old_logits, &out.logits) / n;
             let grads = gradients(&kl, params, true);
             let grad_v = grads
@@ -317,7 +321,12 @@ impl Learner {
                 if mb.plan.n_entries() == 0 {
                     continue;
                 }
-                let out = self.net.forward_acting(&mb.inputs, &mb.h0, &mb.plan)?;
+                let out = self.net.forward_acting(
+                    &mb.inputs,
+                    &mb.h0,
+                    &mb.plan,
+                    mb.actor_noise.as_ref(),
+                )?;
                 let value: Tensor = (&out.value - &mb.returns).square().mean(Kind::Float) * 0.5;
                 let mask = Tensor::ones([mb.plan.n_entries() as i64], (Kind::Float, self.device));
                 let gate =
