@@ -577,7 +577,8 @@ fn finetune_starts_from_the_given_policy() {
 fn experiment_paper_small_budget_runs_every_arm_resumes_and_reports() {
     let out = tempfile::tempdir().unwrap();
     let dir = out.path().join("paper");
-    let dir_s = dir.to_str().unwrap();
+    let presets = repo_root().join("configs/presets");
+    // Run from the temporary directory with a relative --out, as a user would.
     let run = |extra: &[&str]| {
         let mut args = vec![
             "experiment",
@@ -589,10 +590,16 @@ fn experiment_paper_small_budget_runs_every_arm_resumes_and_reports() {
             "--jobs",
             "2",
             "--out",
-            dir_s,
+            "paper",
+            "--presets",
+            presets.to_str().unwrap(),
         ];
         args.extend_from_slice(extra);
-        let o = sacmrl(&args);
+        let o = Command::new(env!("CARGO_BIN_EXE_sacmrl"))
+            .args(&args)
+            .current_dir(out.path())
+            .output()
+            .expect("sacmrl runs");
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         String::from_utf8_lossy(&o.stderr).to_string()
     };

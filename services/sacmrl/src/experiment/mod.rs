@@ -57,6 +57,10 @@ pub struct PaperArgs {
     /// Pipelines run at the same time (default: one per two cores, at least one).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// libtorch threads of each training (default: cores / jobs); 1 where something else
+    /// runs beside the experiment (oversubscribed libtorch threads slow updates several times).
+    #[arg(long)]
+    pub torch_threads: Option<usize>,
     /// The directory of the arms' presets.
     #[arg(long, default_value = "configs/presets")]
     pub presets: PathBuf,
@@ -262,6 +266,10 @@ fn run_paper(args: PaperArgs) -> Result<()> {
         .collect::<Result<_>>()?;
     let settings = args.budget.settings();
     files::create_dir(&args.out)?;
+    // Absolute: the generated configs name each other (`base`) and are read from their own
+    // directories.
+    let out =
+        fs::canonicalize(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     if !args.report_only {
         let presets = fs::canonicalize(&args.presets)
             .with_context(|| format!("--presets {}", args.presets.display()))?;
@@ -273,7 +281,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
         }
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let jobs = args.jobs.unwrap_or((cores / 2).max(1)).max(1);
-        let torch_threads = (cores / jobs).max(1);
+        let torch_threads = args.torch_threads.unwrap_or(cores / jobs).max(1);
         let record = ExperimentRecord {
             budget: args.budget,
             settings,
@@ -286,20 +294,22 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             version: env!("CARGO_PKG_VERSION").to_string(),
         };
         files::write_atomic(
-            &args.out.join("experiment.json"),
+            &out.join("experiment.json"),
             serde_json::to_string_pretty(&record)?.as_bytes(),
         )?;
         let plan = Plan {
-            out: args.out.clone(),
+            out: out.clone(),
             presets,
             settings,
             train_generator: args.train_generator.clone(),
             torch_threads,
             exe: std::env::current_exe().context("the path of this sacmrl binary")?,
         };
+        // Seed-major: every arm's first seed before any arm's second, so that an experiment
+        // stopped early has the same seeds of every arm.
         let queue: Mutex<VecDeque<(Arm, u64)>> = Mutex::new(
-            arms.iter()
-                .flat_map(|&arm| (1..=args.seeds).map(move |s| (arm, s)))
+            (1..=args.seeds)
+                .flat_map(|s| arms.iter().map(move |&arm| (arm, s)))
                 .collect(),
         );
         let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
@@ -308,7 +318,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             arms.len(),
             args.seeds,
             args.budget,
-            args.out.display()
+            out.display()
         );
         std::thread::scope(|scope| {
             for _ in 0..jobs {
@@ -329,7 +339,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             }
         });
         let failures = failures.into_inner().unwrap_or_else(|p| p.into_inner());
-        report::write_report(&args.out, &arms, args.seeds, &settings)?;
+        report::write_report(&out, &arms, args.seeds, &settings)?;
         if !failures.is_empty() {
             bail!(
                 "{} pipeline(s) failed (the report shows what finished; run the command again to retry):\n{}",
@@ -338,9 +348,9 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             );
         }
     } else {
-        report::write_report(&args.out, &arms, args.seeds, &settings)?;
+        report::write_report(&out, &arms, args.seeds, &settings)?;
     }
-    eprintln!("report: {}", args.out.join("report.md").display());
+    eprintln!("report: {}", out.join("report.md").display());
     Ok(())
 }
 

@@ -381,14 +381,18 @@ fn fmt_estimate(e: Option<Estimate>, decimals: usize) -> String {
 }
 
 fn fmt_percent(e: Option<Estimate>) -> String {
-    fmt_estimate(
+    if e.is_none() {
+        return "–".into();
+    }
+    let text = fmt_estimate(
         e.map(|e| Estimate {
             mean: 100.0 * e.mean,
             ci95: e.ci95.map(|(a, b)| (100.0 * a, 100.0 * b)),
             n: e.n,
         }),
         0,
-    )
+    );
+    format!("{text}%")
 }
 
 /// The verdict on a claim that `arm` is best (lowest when `lower`) among `others` by `value`.
@@ -451,6 +455,17 @@ fn table_estimate(row: Option<TableRow>) -> Option<Estimate> {
     })
 }
 
+/// `value / of` where both have the same sign (a ratio of rewards of opposite signs, or of
+/// one near 0, says nothing), else "–".
+fn ratio(value: f64, of: Option<f64>) -> String {
+    match of {
+        Some(of) if of.abs() > 1e-9 && value.signum() == of.signum() => {
+            format!("{:.2}", value / of)
+        }
+        _ => "–".into(),
+    }
+}
+
 fn table_markdown(
     arms: &[ArmData],
     pick: impl Fn(&ArmData) -> (Option<TableRow>, Option<(f64, f64)>),
@@ -475,14 +490,14 @@ fn table_markdown(
                 r.std_within,
                 r.seed_spread,
                 r.seeds,
-                sacmrl.map_or("–".into(), |m| format!("{:.2}", r.mean / m.mean)),
+                ratio(r.mean, sacmrl.map(|m| m.mean)),
             ),
             None => "– | – | – | –".into(),
         };
         let theirs = match paper {
             Some((m, sd)) => format!(
                 "{m:.2} | {sd:.2} | {}",
-                paper_sacmrl.map_or("–".into(), |(p, _)| format!("{:.2}", m / p))
+                ratio(m, paper_sacmrl.map(|(p, _)| p))
             ),
             None => "not in the paper | – | –".into(),
         };
@@ -716,7 +731,7 @@ pub fn write_report(out: &Path, arms: &[Arm], seeds: u64, settings: &BudgetSetti
     );
     for a in &data {
         md.push_str(&format!(
-            "| {} | {}% | {} | {}% | {} | {}% | {} | {}% | {} | {}% | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             a.label,
             fmt_percent(a.success(Stage::EvalHighRisk)),
             fmt_estimate(a.collisions(Stage::EvalHighRisk), 1),
@@ -840,6 +855,24 @@ mod tests {
             best_claim(&s, &[&worse_mean_better], c, true).starts_with("**not reproduced**: MA2CL")
         );
         assert!(best_claim(&s, &[&ArmData::default()], c, true).starts_with("not measured"));
+    }
+
+    #[test]
+    fn ratios_only_between_rewards_of_one_sign() {
+        assert_eq!(ratio(-330.0, Some(-240.0)), "1.38");
+        assert_eq!(ratio(2.0, Some(4.0)), "0.50");
+        assert_eq!(ratio(2.0, Some(-4.0)), "–");
+        assert_eq!(ratio(2.0, Some(0.0)), "–");
+        assert_eq!(ratio(2.0, None), "–");
+        assert_eq!(fmt_percent(None), "–");
+        assert_eq!(
+            fmt_percent(Some(Estimate {
+                mean: 0.5,
+                ci95: Some((0.4, 0.6)),
+                n: 3
+            })),
+            "50 [40, 60]%"
+        );
     }
 
     #[test]
