@@ -339,7 +339,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             }
         });
         let failures = failures.into_inner().unwrap_or_else(|p| p.into_inner());
-        report::write_report(&out, &arms, args.seeds, &settings)?;
+        report::write_report(&out, &arms, args.seeds, &settings, &args.train_generator)?;
         if !failures.is_empty() {
             bail!(
                 "{} pipeline(s) failed (the report shows what finished; run the command again to retry):\n{}",
@@ -348,7 +348,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             );
         }
     } else {
-        report::write_report(&out, &arms, args.seeds, &settings)?;
+        report::write_report(&out, &arms, args.seeds, &settings, &args.train_generator)?;
     }
     eprintln!("report: {}", out.join("report.md").display());
     Ok(())

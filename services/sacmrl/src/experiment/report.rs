@@ -507,7 +507,25 @@ fn table_markdown(
 }
 
 /// Writes `report.md`, `summary.json` and `figures/` into `out`.
-pub fn write_report(out: &Path, arms: &[Arm], seeds: u64, settings: &BudgetSettings) -> Result<()> {
+/// `train_generator` names the training distribution in titles: what `experiment.json`
+/// records, else the one given.
+pub fn write_report(
+    out: &Path,
+    arms: &[Arm],
+    seeds: u64,
+    settings: &BudgetSettings,
+    train_generator: &str,
+) -> Result<()> {
+    let recorded = fs::read_to_string(out.join("experiment.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v.get("train_generator")?.as_str().map(str::to_string));
+    let generator = recorded.as_deref().unwrap_or(train_generator);
+    let area = if generator == "water-area-a" {
+        "Water Area A".to_string()
+    } else {
+        format!("`{generator}`")
+    };
     let data: Vec<ArmData> = arms
         .iter()
         .map(|a| gather(out, a, seeds, settings))
@@ -517,7 +535,7 @@ pub fn write_report(out: &Path, arms: &[Arm], seeds: u64, settings: &BudgetSetti
     let fig4 = curves_figure(
         &figures,
         "fig4-meta-training",
-        "Meta-training in Water Area A",
+        &format!("Meta-training in {}", area.trim_matches('`')),
         &data,
         |a| &a.train_curves,
     )?;
@@ -558,7 +576,7 @@ pub fn write_report(out: &Path, arms: &[Arm], seeds: u64, settings: &BudgetSetti
         title: format!("Collisions on {} maps: SACMRL and SACMRL/TS", settings.maps),
         y_label: "collisions of policy vessels (vessels + land)".into(),
         groups: vec![
-            "Water Area A, after meta-training".into(),
+            "Water Area A, after meta-training".to_string(),
             "Water Area B, after meta-testing".into(),
         ],
         series: ablation
@@ -711,7 +729,7 @@ pub fn write_report(out: &Path, arms: &[Arm], seeds: u64, settings: &BudgetSetti
     }
 
     md.push_str(&format!(
-        "\n## Table 2: meta-training in Water Area A (last {} episodes)\n\n",
+        "\n## Table 2: meta-training in {area} (last {} episodes)\n\n",
         settings.table2_episodes
     ));
     md.push_str(&table_markdown(&data, |a| (a.table2, a.paper_table2)));
