@@ -262,24 +262,13 @@ impl Policy {
         assert_eq!(noise.input.len(), hidden, "noise input length");
         assert_eq!(noise.output.len(), n_actions, "noise output length");
         let h = &out.h_next.as_slice()[slot * hidden..(slot + 1) * hidden];
-        let mut delta = [0f32; 16];
-        let mut delta_vec;
-        let delta: &mut [f32] = if n_actions <= delta.len() {
-            &mut delta[..n_actions]
-        } else {
-            delta_vec = vec![0f32; n_actions];
-            &mut delta_vec
-        };
-        for (a, d) in delta.iter_mut().enumerate() {
+        let logits = &mut out.logits.as_mut_slice()[slot * n_actions..(slot + 1) * n_actions];
+        for (a, logit) in logits.iter_mut().enumerate() {
             let mut sum = sigma_b[a];
             for k in 0..hidden {
                 sum += sigma_w[(a, k)] * h[k] * noise.input[k];
             }
-            *d = sum * noise.output[a];
-        }
-        let logits = &mut out.logits.as_mut_slice()[slot * n_actions..(slot + 1) * n_actions];
-        for (l, d) in logits.iter_mut().zip(delta.iter()) {
-            *l += d;
+            *logit += sum * noise.output[a];
         }
     }
 

@@ -776,6 +776,11 @@ impl Learner {
         let mut prev_done = vec![0f32; sv];
         let mut comm = vec![0f32; sv * vk];
         let mut h0 = vec![0f32; b * vk * h_dim];
+        let mut slot_action = if self.ma2cl.is_some() {
+            vec![-1i64; sv]
+        } else {
+            Vec::new()
+        };
         for (bi, &(mi, ci)) in chunk_ids.iter().enumerate() {
             let c = &batch[mi].chunks[ci];
             for (a, &v) in slots.iter().enumerate() {
@@ -791,6 +796,9 @@ impl Learner {
                     prev_done[dst] = c.prev_done[src];
                     for (e, &w) in slots.iter().enumerate() {
                         comm[dst * vk + e] = c.comm_mask[src * v_n + w];
+                    }
+                    if !slot_action.is_empty() && c.active[src] > 0.5 {
+                        slot_action[dst] = c.action[src].max(0);
                     }
                 }
             }
@@ -891,21 +899,6 @@ impl Learner {
                 output: f(&output, &[n, n_actions as i64]),
             }
         });
-        let mut slot_action = Vec::new();
-        if self.ma2cl.is_some() {
-            slot_action = vec![-1i64; sv];
-            for (bi, &(mi, ci)) in chunk_ids.iter().enumerate() {
-                let c = &batch[mi].chunks[ci];
-                for t in 0..c.steps {
-                    for (a, &slot) in slots.iter().enumerate() {
-                        let src = t * v_n + slot;
-                        if c.active[src] > 0.5 {
-                            slot_action[(t * chunk_ids.len() + bi) * vk + a] = c.action[src].max(0);
-                        }
-                    }
-                }
-            }
-        }
         Minibatch {
             inputs: SequenceInputs {
                 obs: f(&obs, &[l, b, v, d]),

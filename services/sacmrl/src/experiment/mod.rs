@@ -501,9 +501,7 @@ impl Plan {
             if !run_dir.exists() {
                 return Ok(false);
             }
-            if run_dir.join("checkpoint").join("learner.json").exists()
-                || run_dir.join("checkpoint").exists()
-            {
+            if run_dir.join("checkpoint").exists() {
                 return Ok(true);
             }
             fs::remove_dir_all(run_dir)
