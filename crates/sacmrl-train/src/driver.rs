@@ -18,7 +18,7 @@
 //! the scheduler says ([`SchedulerLink`]) and who watches ([`ProgressSink`]).
 
 use std::fs::OpenOptions;
-use std::io::Write as _;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -311,6 +311,96 @@ pub fn open_training_csv(
     Ok((csv, curve))
 }
 
+/// The largest backlog of `training.csv` text held in memory while the disk refuses it
+/// (~50k rows); rows beyond it are dropped, counted and logged.
+const CSV_BACKLOG_MAX_BYTES: usize = 16 << 20;
+
+/// `training.csv` open for appending. A row the disk refuses (full, or a flaky network mount)
+/// stays in memory and is written ahead of the next row, so training goes on, as it does when a
+/// checkpoint cannot be written, and the file is whole again once there is room; only a process
+/// that dies while rows are held (or a backlog past [`CSV_BACKLOG_MAX_BYTES`]) loses rows.
+struct CsvLog<W: Write = std::fs::File> {
+    file: W,
+    path: PathBuf,
+    /// Bytes not yet written, oldest first (a partly written row continues where it stopped).
+    backlog: Vec<u8>,
+    /// Rows dropped because the backlog was full.
+    dropped_rows: u64,
+    /// Whether the last write failed (so an outage is logged once, and its end once).
+    failing: bool,
+}
+
+impl<W: Write> CsvLog<W> {
+    fn new(file: W, path: PathBuf) -> Self {
+        Self {
+            file,
+            path,
+            backlog: Vec::new(),
+            dropped_rows: 0,
+            failing: false,
+        }
+    }
+
+    /// Queues `row` and writes as much of the backlog as the file takes.
+    fn append(&mut self, row: &str) {
+        if self.backlog.len() + row.len() > CSV_BACKLOG_MAX_BYTES {
+            self.dropped_rows += 1;
+        } else {
+            self.backlog.extend_from_slice(row.as_bytes());
+        }
+        self.flush();
+    }
+
+    /// Writes the backlog; what the file does not take stays queued. Whether it is empty.
+    fn flush(&mut self) -> bool {
+        while !self.backlog.is_empty() {
+            match self.file.write(&self.backlog) {
+                Ok(0) => return self.failed(&std::io::Error::from(std::io::ErrorKind::WriteZero)),
+                Ok(n) => {
+                    self.backlog.drain(..n);
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return self.failed(&e),
+            }
+        }
+        if self.failing {
+            self.failing = false;
+            tracing::info!(
+                path = %self.path.display(),
+                dropped_rows = self.dropped_rows,
+                "training.csv written again; the rows held while it could not be are in it"
+            );
+        }
+        true
+    }
+
+    fn failed(&mut self, error: &std::io::Error) -> bool {
+        if !self.failing {
+            self.failing = true;
+            tracing::warn!(
+                path = %self.path.display(),
+                %error,
+                "writing training.csv failed; its rows are held in memory and written once it \
+                 can be, training goes on"
+            );
+        }
+        false
+    }
+}
+
+impl<W: Write> Drop for CsvLog<W> {
+    fn drop(&mut self) {
+        if !self.flush() || self.dropped_rows > 0 {
+            tracing::error!(
+                path = %self.path.display(),
+                unwritten_bytes = self.backlog.len(),
+                dropped_rows = self.dropped_rows,
+                "training.csv is missing rows: the disk refused them until the run ended"
+            );
+        }
+    }
+}
+
 /// The rows of `text` up to update `keep` (the header and unreadable lines are kept), the
 /// number of rows dropped, and the curve points of the rows kept.
 fn cut_csv(text: &str, keep: u64, curve: &mut Vec<CurvePoint>) -> (String, usize) {
@@ -418,11 +508,12 @@ pub fn drive(
             scheduler.state().as_ref(),
         )?;
     }
-    let (mut csv, mut curve) = open_training_csv(
+    let (csv, mut curve) = open_training_csv(
         out_dir,
         manifest.counters.updates,
         &csv_header(generator.as_ref()),
     )?;
+    let mut csv = CsvLog::new(csv, csv_path);
     let started = Instant::now();
     let start_vessel_steps = manifest.counters.vessel_steps;
     let total = config.run.updates;
@@ -521,8 +612,7 @@ pub fn drive(
         };
         manifest.policy_version = last.policy_version;
         manifest.cem_round = last.cem_round;
-        csv.write_all(csv_row(&last).as_bytes())
-            .map_err(|e| io_err(&csv_path, e))?;
+        csv.append(&csv_row(&last));
         progress.on_update(&last);
         tracing::debug!(
             update = c.updates,
@@ -619,6 +709,57 @@ mod tests {
             success_rate: 0.5,
             ..Progress::default()
         })
+    }
+
+    /// A file that takes at most `room` bytes, then refuses every write as a full disk does.
+    struct Disk {
+        written: std::rc::Rc<std::cell::RefCell<Vec<u8>>>,
+        room: std::rc::Rc<std::cell::Cell<usize>>,
+    }
+
+    impl Write for Disk {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            let n = buf.len().min(self.room.get());
+            if n == 0 {
+                return Err(std::io::Error::from(std::io::ErrorKind::StorageFull));
+            }
+            self.room.set(self.room.get() - n);
+            self.written.borrow_mut().extend_from_slice(&buf[..n]);
+            Ok(n)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn csv_rows_a_full_disk_refuses_are_held_and_written_in_order_once_there_is_room() {
+        let written = std::rc::Rc::default();
+        let room = std::rc::Rc::new(std::cell::Cell::new(usize::MAX));
+        let disk = Disk {
+            written: std::rc::Rc::clone(&written),
+            room: std::rc::Rc::clone(&room),
+        };
+        let rows: Vec<String> = (1..=6).map(|u| row(u, 4 * u)).collect();
+        let mut log = CsvLog::new(disk, PathBuf::from("training.csv"));
+        log.append(&rows[0]);
+        // The disk fills in the middle of the second row: its tail and two more rows wait.
+        room.set(rows[1].len() / 2);
+        log.append(&rows[1]);
+        log.append(&rows[2]);
+        log.append(&rows[3]);
+        assert!(log.failing);
+        assert_eq!(written.borrow().len(), rows[0].len() + rows[1].len() / 2);
+        // Space again: the next row goes out behind the held ones, byte for byte in order.
+        room.set(usize::MAX);
+        log.append(&rows[4]);
+        assert!(!log.failing && log.backlog.is_empty());
+        log.append(&rows[5]);
+        drop(log);
+        assert_eq!(
+            String::from_utf8(written.borrow().clone()).unwrap(),
+            rows.concat()
+        );
     }
 
     #[test]

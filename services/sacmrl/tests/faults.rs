@@ -554,7 +554,7 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
     let metrics = format!("127.0.0.1:{}", free_port());
     let args = ["--listen", &listen, "--metrics-listen", &metrics];
     let (mut learner, laddr) = start_learner_with_args(d, &cfg, &saddr, &run, &args);
-    let _worker = start_worker(d, &saddr, &laddr, "grpc", "w1");
+    let worker = start_worker(d, &saddr, &laddr, "grpc", "w1");
     wait_for(
         "a checkpoint of an update",
         Duration::from_secs(240),
@@ -585,11 +585,31 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
     let (kept, kept_version) = newest(&run_dir);
     let version_when_full = status(&rt, &laddr).unwrap().policy_version;
     // Training goes on, each checkpoint cadence fails, is logged and counted, and the
-    // checkpoint on disk stays the one written before the disk filled.
-    let st = wait_for(
-        "three updates on a full disk",
-        Duration::from_secs(240),
-        || status(&rt, &laddr).filter(|s| s.policy_version >= version_when_full + 3),
+    // checkpoint on disk stays the one written before the disk filled. The filler takes back
+    // every page a failed checkpoint frees, so training.csv, which grows by a row per update,
+    // runs out of its last page within 20 updates (a page holds about 13 rows) and must be held
+    // in memory from then on: the learner trains on without it.
+    let top_up = || {
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&filler)
+            .unwrap();
+        while std::io::Write::write_all(&mut f, &[0u8; 4096]).is_ok() {}
+    };
+    let csv_failed = "writing training.csv failed";
+    let st = wait_for_logged(
+        "twenty updates on a full disk",
+        Duration::from_secs(300),
+        &[&learner, &worker],
+        || {
+            top_up();
+            status(&rt, &laddr).filter(|s| s.policy_version >= version_when_full + 20)
+        },
+    );
+    assert!(
+        learner.log_text().contains(csv_failed),
+        "{}",
+        learner.log_text()
     );
     let failures = wait_for(
         "failed checkpoint writes counted",
@@ -625,6 +645,19 @@ fn a_learner_on_a_full_disk_keeps_its_checkpoint_trains_on_and_resumes_after_a_k
                 })
                 .filter(|(_, v)| *v > st.policy_version)
         },
+    );
+    // training.csv held the rows the full disk refused and wrote them once it had room: one
+    // row per update, none missing, none torn.
+    let csv = std::fs::read_to_string(run_dir.join("training.csv")).unwrap();
+    let updates: Vec<u64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().expect(l))
+        .collect();
+    assert!(updates.len() >= 4, "{csv}");
+    assert!(
+        updates.iter().zip(1..).all(|(&u, want)| u == want),
+        "rows missing or out of order:\n{csv}"
     );
     learner.kill9();
     let (mut learner, laddr) = start_learner_with_args(d, &cfg, &saddr, &run, &args);

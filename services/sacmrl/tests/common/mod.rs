@@ -426,6 +426,29 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut f: impl FnMut() -> Option<
     }
 }
 
+/// [`wait_for`], with the logs of `procs` in the panic message on a timeout.
+pub fn wait_for_logged<T>(
+    what: &str,
+    timeout: Duration,
+    procs: &[&Proc],
+    mut f: impl FnMut() -> Option<T>,
+) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        if start.elapsed() >= timeout {
+            let logs: Vec<String> = procs
+                .iter()
+                .map(|p| format!("--- {} ---\n{}", p.name, p.log_text()))
+                .collect();
+            panic!("timed out waiting for {what}\n{}", logs.join("\n"));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
 pub fn rejected(st: &v1::TrainingStatus, reason: &str) -> u64 {
     st.rejected
         .iter()
