@@ -23,6 +23,8 @@ stages=(train eval-high-risk eval-high-risk-greedy eval-a eval-b-before finetune
 
 [ -d "$from/arms" ] || { echo "$from has no arms/ directory" >&2; exit 1; }
 mkdir -p "$to"
+# Absolute: each pipeline is copied from inside its own directory.
+to=$(cd "$to" && pwd)
 [ -f "$from/experiment.json" ] && [ ! -f "$to/experiment.json" ] && cp "$from/experiment.json" "$to/"
 
 copied=0

@@ -6,7 +6,7 @@
 //! step. Linking libtorch into them would make every worker image gigabytes larger and tie them
 //! to one libtorch build. So the learner (tch, `sacmrl-learner`) exports its weights as a
 //! [`PolicyWeights`] snapshot, and workers run the same network here on plain `f32` with
-//! nalgebra. A parity test in `sacmrl-learner` (`tests/parity.rs`) keeps the two
+//! nalgebra. A parity test (`crates/sacmrl-learner/tests/parity.rs`) keeps the two
 //! implementations equal to 1e-5 over chained recurrent steps.
 //!
 //! # Design decisions
