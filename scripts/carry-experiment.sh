@@ -2,7 +2,7 @@
 # Copies what the report of `sacmrl experiment paper` reads from the finished pipelines of one
 # experiment directory into another, without checkpoints and PNG copies: the stage markers and
 # logs, the configs, both training.csv files, every evaluation's eval.json and the high-risk
-# path diagram (Fig. 7). About 160 KB per pipeline at the paper's budget.
+# path diagram (Fig. 7). About 300 KB per pipeline at the paper's budget.
 #
 #   scripts/carry-experiment.sh runs/paper docs/results/paper/paper     # check finished ones in
 #   scripts/carry-experiment.sh docs/results/paper/paper runs/paper     # and bring them back
