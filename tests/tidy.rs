@@ -10,7 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
-use sacmrl_tests::repo_root;
+use sacmrl_tests::{files_under, repo_root};
 
 /// The top-level folders whose paths are checked, and the top-level files that are scanned.
 const TOP_DIRS: &[&str] = &[
@@ -50,27 +50,13 @@ fn is_upper_md(token: &str) -> bool {
 
 /// Every scanned file of the repository, sorted (build outputs and hidden folders skipped).
 fn scanned_files(root: &Path) -> Vec<PathBuf> {
+    let scanned = |p: &Path| {
+        let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
+        SCANNED_EXTENSIONS.contains(&ext) || p.ends_with(".ci/run")
+    };
     let mut out: Vec<PathBuf> = TOP_FILES.iter().map(|f| root.join(f)).collect();
-    let mut stack: Vec<PathBuf> = TOP_DIRS.iter().map(|d| root.join(d)).collect();
-    while let Some(dir) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for entry in entries {
-            let path = entry.expect("directory entry").path();
-            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            if path.is_dir() {
-                let hidden = name.starts_with('.') && dir != *root;
-                if !hidden && !matches!(name, "target" | "__pycache__" | "node_modules") {
-                    stack.push(path);
-                }
-            } else {
-                let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-                if SCANNED_EXTENSIONS.contains(&ext) || path.ends_with(".ci/run") {
-                    out.push(path);
-                }
-            }
-        }
+    for dir in TOP_DIRS {
+        out.extend(files_under(&root.join(dir), scanned));
     }
     out.sort();
     out

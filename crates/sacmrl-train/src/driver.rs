@@ -326,8 +326,6 @@ struct CsvLog<W: Write = std::fs::File> {
     backlog: Vec<u8>,
     /// Rows dropped because the backlog was full.
     dropped_rows: u64,
-    /// Whether the last write failed (so an outage is logged once, and its end once).
-    failing: bool,
 }
 
 impl<W: Write> CsvLog<W> {
@@ -337,34 +335,50 @@ impl<W: Write> CsvLog<W> {
             path,
             backlog: Vec::new(),
             dropped_rows: 0,
-            failing: false,
         }
+    }
+
+    /// Whether the last write failed: what it did not take is still held (so an outage is
+    /// logged once, and its end once).
+    fn failing(&self) -> bool {
+        !self.backlog.is_empty()
     }
 
     /// Queues `row` and writes as much of the backlog as the file takes.
     fn append(&mut self, row: &str) {
+        let was_failing = self.failing();
         if self.backlog.len() + row.len() > CSV_BACKLOG_MAX_BYTES {
             self.dropped_rows += 1;
         } else {
             self.backlog.extend_from_slice(row.as_bytes());
         }
-        self.flush();
+        self.flush(was_failing);
     }
 
     /// Writes the backlog; what the file does not take stays queued. Whether it is empty.
-    fn flush(&mut self) -> bool {
+    /// `was_failing`: whether an outage was already logged.
+    fn flush(&mut self, was_failing: bool) -> bool {
         while !self.backlog.is_empty() {
-            match self.file.write(&self.backlog) {
-                Ok(0) => return self.failed(&std::io::Error::from(std::io::ErrorKind::WriteZero)),
+            let error = match self.file.write(&self.backlog) {
+                Ok(0) => std::io::Error::from(std::io::ErrorKind::WriteZero),
                 Ok(n) => {
                     self.backlog.drain(..n);
+                    continue;
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return self.failed(&e),
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => e,
+            };
+            if !was_failing {
+                tracing::warn!(
+                    path = %self.path.display(),
+                    %error,
+                    "writing training.csv failed; its rows are held in memory and written once it \
+                     can be, training goes on"
+                );
             }
+            return false;
         }
-        if self.failing {
-            self.failing = false;
+        if was_failing {
             tracing::info!(
                 path = %self.path.display(),
                 dropped_rows = self.dropped_rows,
@@ -373,24 +387,12 @@ impl<W: Write> CsvLog<W> {
         }
         true
     }
-
-    fn failed(&mut self, error: &std::io::Error) -> bool {
-        if !self.failing {
-            self.failing = true;
-            tracing::warn!(
-                path = %self.path.display(),
-                %error,
-                "writing training.csv failed; its rows are held in memory and written once it \
-                 can be, training goes on"
-            );
-        }
-        false
-    }
 }
 
 impl<W: Write> Drop for CsvLog<W> {
     fn drop(&mut self) {
-        if !self.flush() || self.dropped_rows > 0 {
+        let was_failing = self.failing();
+        if !self.flush(was_failing) || self.dropped_rows > 0 {
             tracing::error!(
                 path = %self.path.display(),
                 unwritten_bytes = self.backlog.len(),
@@ -748,12 +750,12 @@ mod tests {
         log.append(&rows[1]);
         log.append(&rows[2]);
         log.append(&rows[3]);
-        assert!(log.failing);
+        assert!(log.failing());
         assert_eq!(written.borrow().len(), rows[0].len() + rows[1].len() / 2);
         // Space again: the next row goes out behind the held ones, byte for byte in order.
         room.set(usize::MAX);
         log.append(&rows[4]);
-        assert!(!log.failing && log.backlog.is_empty());
+        assert!(!log.failing() && log.backlog.is_empty());
         log.append(&rows[5]);
         drop(log);
         assert_eq!(

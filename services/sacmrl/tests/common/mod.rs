@@ -415,15 +415,8 @@ pub fn scheduler_state(rt: &tokio::runtime::Runtime, addr: &str) -> Option<v1::S
 }
 
 /// Polls `f` until it returns Some, panicking with `what` after `timeout`.
-pub fn wait_for<T>(what: &str, timeout: Duration, mut f: impl FnMut() -> Option<T>) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+pub fn wait_for<T>(what: &str, timeout: Duration, f: impl FnMut() -> Option<T>) -> T {
+    wait_for_logged(what, timeout, &[], f)
 }
 
 /// [`wait_for`], with the logs of `procs` in the panic message on a timeout.
@@ -439,11 +432,11 @@ pub fn wait_for_logged<T>(
             return v;
         }
         if start.elapsed() >= timeout {
-            let logs: Vec<String> = procs
+            let logs: String = procs
                 .iter()
-                .map(|p| format!("--- {} ---\n{}", p.name, p.log_text()))
+                .map(|p| format!("\n--- {} ---\n{}", p.name, p.log_text()))
                 .collect();
-            panic!("timed out waiting for {what}\n{}", logs.join("\n"));
+            panic!("timed out waiting for {what}{logs}");
         }
         std::thread::sleep(Duration::from_millis(200));
     }
