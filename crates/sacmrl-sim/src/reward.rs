@@ -21,7 +21,7 @@
 //! pointing to one side of the goal. Eq. 3 has no unit: distances are divided by
 //! `distance_scale_m`.
 
-use crate::config::{RewardConfig, RewardPreset};
+use crate::config::{PaperReward, RewardConfig, RewardPreset, ShapedReward};
 
 /// What ended (or did not end) a vessel's episode on this step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -107,48 +107,103 @@ pub(crate) fn step_reward_scaled(
     i: &RewardInputs,
 ) -> f64 {
     match cfg.preset {
-        RewardPreset::Paper => {
-            let p = &cfg.paper;
-            let r_dist = -i.goal_distance_m / p.distance_scale_m;
-            let r_angle = -i.heading_error_rad.abs();
-            match i.event {
-                StepEvent::VesselCollision => r_dist + r_angle - p.lambda_collision,
-                StepEvent::ObstacleCollision | StepEvent::OutOfArea => {
-                    r_dist + r_angle - p.lambda_collision
-                }
-                StepEvent::None | StepEvent::GoalReached => r_dist,
-            }
-        }
+        RewardPreset::Paper => paper_reward(
+            &cfg.paper,
+            i.goal_distance_m,
+            i.heading_error_rad,
+            i.event.is_collision(),
+        ),
         RewardPreset::Shaped => {
             let s = &cfg.shaped;
-            let inv_scale = inv_shaped_scale;
-            let mut r =
-                s.progress_weight * (i.goal_distance_before_m - i.goal_distance_m) * inv_scale
-                    - s.distance_weight * i.goal_distance_m * inv_scale
-                    - s.heading_weight * i.heading_error_rad.abs() * std::f64::consts::FRAC_1_PI
-                    - s.rudder_weight * i.rudder_fraction
-                    - s.near_miss_weight * i.near_miss_sum
-                    - s.step_penalty;
-            // The event, COLREGs, command-change and land terms in one addend, as the batch
-            // computes them.
-            r += match i.event {
-                StepEvent::None => 0.0,
-                StepEvent::GoalReached => s.goal_bonus,
-                StepEvent::VesselCollision => -s.vessel_collision_penalty,
-                StepEvent::ObstacleCollision => -s.obstacle_collision_penalty,
-                StepEvent::OutOfArea => -s.out_of_area_penalty,
-            } - s.colregs_weight * i.colregs_sum
-                - s.rudder_change_weight * i.command_change
-                - s.land_near_miss_weight * i.land_near_miss;
-            r
+            shaped_base(
+                s,
+                inv_shaped_scale,
+                i.goal_distance_before_m,
+                i.goal_distance_m,
+                i.heading_error_rad,
+                i.rudder_fraction,
+                i.near_miss_sum,
+            ) + shaped_addend(
+                s,
+                shaped_event_terms(s)[i.event as usize],
+                i.colregs_sum,
+                i.command_change,
+                i.land_near_miss,
+            )
         }
     }
+}
+
+// The formulas themselves, one copy each: `step_reward` above and the environment's batched
+// reward (every vessel at once, in vector instructions) both call these, so the two agree bit
+// for bit by construction.
+
+/// The `paper` reward (Eq. 8): R(dist), plus R(angle) and −λ on a collision step.
+#[inline(always)]
+pub(crate) fn paper_reward(
+    p: &PaperReward,
+    goal_distance_m: f64,
+    heading_error_rad: f64,
+    collision: bool,
+) -> f64 {
+    let r_dist = -goal_distance_m / p.distance_scale_m;
+    if collision {
+        r_dist - heading_error_rad.abs() - p.lambda_collision
+    } else {
+        r_dist
+    }
+}
+
+/// The `shaped` reward's terms of every step: progress, distance, heading, rudder, near miss
+/// and the step penalty (`inv_scale = 1 / distance_scale_m`).
+#[inline(always)]
+pub(crate) fn shaped_base(
+    s: &ShapedReward,
+    inv_scale: f64,
+    goal_distance_before_m: f64,
+    goal_distance_m: f64,
+    heading_error_rad: f64,
+    rudder_fraction: f64,
+    near_miss_sum: f64,
+) -> f64 {
+    s.progress_weight * (goal_distance_before_m - goal_distance_m) * inv_scale
+        - s.distance_weight * goal_distance_m * inv_scale
+        - s.heading_weight * heading_error_rad.abs() * std::f64::consts::FRAC_1_PI
+        - s.rudder_weight * rudder_fraction
+        - s.near_miss_weight * near_miss_sum
+        - s.step_penalty
+}
+
+/// The `shaped` reward's event term per [`StepEvent`] (indexed by its discriminant).
+pub(crate) fn shaped_event_terms(s: &ShapedReward) -> [f64; 5] {
+    [
+        0.0,
+        s.goal_bonus,
+        -s.vessel_collision_penalty,
+        -s.obstacle_collision_penalty,
+        -s.out_of_area_penalty,
+    ]
+}
+
+/// The `shaped` reward's event, COLREGs, command-change and land terms as one addend to
+/// [`shaped_base`] (the batch computes it while it gathers the step's events).
+#[inline(always)]
+pub(crate) fn shaped_addend(
+    s: &ShapedReward,
+    event_term: f64,
+    colregs_sum: f64,
+    command_change: f64,
+    land_near_miss: f64,
+) -> f64 {
+    event_term
+        - s.colregs_weight * colregs_sum
+        - s.rudder_change_weight * command_change
+        - s.land_near_miss_weight * land_near_miss
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{PaperReward, ShapedReward};
 
     fn inputs(event: StepEvent) -> RewardInputs {
         RewardInputs {

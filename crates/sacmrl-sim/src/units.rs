@@ -54,6 +54,19 @@ pub fn bearing_rad(dx_m: f64, dy_m: f64) -> f64 {
 /// keeps the mirror symmetry of the dynamics exact.
 #[inline]
 pub fn sin_cos_small(a: f64) -> (f64, f64) {
+    if a.abs() > SIN_COS_SERIES_RANGE_RAD {
+        return a.sin_cos();
+    }
+    sin_cos_series(a)
+}
+
+/// The largest |angle| for which [`sin_cos_series`] is exact to < 1e-10.
+pub(crate) const SIN_COS_SERIES_RANGE_RAD: f64 = 0.3;
+
+/// The series of [`sin_cos_small`] without its range check, for loops that check the range
+/// once for a whole batch (the vessel integrator).
+#[inline(always)]
+pub(crate) fn sin_cos_series(a: f64) -> (f64, f64) {
     // Reciprocal factorial ratios as constants: multiplications, not divisions, in the hot path.
     const S3: f64 = 1.0 / 6.0;
     const S5: f64 = 1.0 / 20.0;
@@ -62,9 +75,6 @@ pub fn sin_cos_small(a: f64) -> (f64, f64) {
     const C4: f64 = 1.0 / 12.0;
     const C6: f64 = 1.0 / 30.0;
     const C8: f64 = 1.0 / 56.0;
-    if a.abs() > 0.3 {
-        return a.sin_cos();
-    }
     let a2 = a * a;
     let sin = a * (1.0 - a2 * S3 * (1.0 - a2 * S5 * (1.0 - a2 * S7)));
     let cos = 1.0 - a2 * C2 * (1.0 - a2 * C4 * (1.0 - a2 * C6 * (1.0 - a2 * C8)));
@@ -72,8 +82,8 @@ pub fn sin_cos_small(a: f64) -> (f64, f64) {
 }
 
 /// Near-minimax odd polynomial for atan(t) on [0, 1] (iteratively reweighted least squares,
-/// max error 2.5e-7 rad): the coefficients of t, t³, …, t¹³ in [`fast_atan2`].
-pub(crate) const FAST_ATAN2_COEFFS: [f64; 7] = [
+/// max error 2.5e-7 rad): the coefficients of t, t³, …, t¹³.
+const FAST_ATAN2_COEFFS: [f64; 7] = [
     0.999_996_112_550_805_7,
     -0.333_173_713_685_502_75,
     0.198_078_460_350_879_56,
@@ -89,29 +99,31 @@ pub(crate) const FAST_ATAN2_COEFFS: [f64; 7] = [
 /// term, not for dynamics.
 #[inline]
 pub fn fast_atan2(y: f64, x: f64) -> f64 {
+    match fast_atan2_lane(y, x) {
+        // Both zero: the library's conventions (±0 or ±π by the signs).
+        (_, true) => y.atan2(x),
+        (r, false) => r,
+    }
+}
+
+/// [`fast_atan2`] without branches (selects, so that a loop over it vectorises), and whether
+/// both arguments are zero: then the value is not `fast_atan2`'s and the caller must take the
+/// library's.
+#[inline(always)]
+pub(crate) fn fast_atan2_lane(y: f64, x: f64) -> (f64, bool) {
     use std::f64::consts::{FRAC_PI_2, PI};
     let (ax, ay) = (x.abs(), y.abs());
-    let (num, den, swap) = if ay > ax {
-        (ax, ay, true)
-    } else {
-        (ay, ax, false)
-    };
-    if den == 0.0 {
-        // Both zero: the library's conventions (±0 or ±π by the signs).
-        return y.atan2(x);
-    }
+    let swap = ay > ax;
+    let num = if swap { ax } else { ay };
+    let den = if swap { ay } else { ax };
     let t = num / den;
     let t2 = t * t;
     const C: [f64; 7] = FAST_ATAN2_COEFFS;
-    let mut r = t
+    let r = t
         * (C[0] + t2 * (C[1] + t2 * (C[2] + t2 * (C[3] + t2 * (C[4] + t2 * (C[5] + t2 * C[6]))))));
-    if swap {
-        r = FRAC_PI_2 - r;
-    }
-    if x < 0.0 {
-        r = PI - r;
-    }
-    r.copysign(y)
+    let r = if swap { FRAC_PI_2 - r } else { r };
+    let r = if x < 0.0 { PI - r } else { r };
+    (r.copysign(y), den == 0.0)
 }
 
 #[cfg(test)]

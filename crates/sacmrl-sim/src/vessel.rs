@@ -23,7 +23,7 @@ use std::collections::BTreeMap;
 use multiversion::multiversion;
 
 use crate::error::{Result, SimError};
-use crate::units::{deg_to_rad, sin_cos_small};
+use crate::units::{SIN_COS_SERIES_RANGE_RAD, deg_to_rad, sin_cos_series, sin_cos_small};
 
 /// Manoeuvring parameters of one vessel type, as written in config files.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -689,7 +689,7 @@ fn sin_cos_stage(a: &[f64], sin: &mut [f64], cos: &mut [f64]) -> bool {
     let mut big = false;
     for j in 0..n {
         (sin[j], cos[j]) = sin_cos_series(a[j]);
-        big |= a[j].abs() > 0.3;
+        big |= a[j].abs() > SIN_COS_SERIES_RANGE_RAD;
     }
     big
 }
@@ -841,29 +841,13 @@ fn combine_second(
     )
 }
 
-/// The series of [`sin_cos_small`] without its range check.
-#[inline(always)]
-fn sin_cos_series(a: f64) -> (f64, f64) {
-    const S3: f64 = 1.0 / 6.0;
-    const S5: f64 = 1.0 / 20.0;
-    const S7: f64 = 1.0 / 42.0;
-    const C2: f64 = 1.0 / 2.0;
-    const C4: f64 = 1.0 / 12.0;
-    const C6: f64 = 1.0 / 30.0;
-    const C8: f64 = 1.0 / 56.0;
-    let a2 = a * a;
-    let sin = a * (1.0 - a2 * S3 * (1.0 - a2 * S5 * (1.0 - a2 * S7)));
-    let cos = 1.0 - a2 * C2 * (1.0 - a2 * C4 * (1.0 - a2 * C6 * (1.0 - a2 * C8)));
-    (sin, cos)
-}
-
 /// The library's sine and cosine where an angle is beyond the series' range. Out of line and
 /// cold: the compiler must not speculate the (pure) library call for every vessel.
 #[cold]
 #[inline(never)]
 fn sin_cos_fixup(a: &[f64], sin: &mut [f64], cos: &mut [f64]) {
     for ((&a, s), c) in a.iter().zip(sin).zip(cos) {
-        if a.abs() > 0.3 {
+        if a.abs() > SIN_COS_SERIES_RANGE_RAD {
             (*s, *c) = a.sin_cos();
         }
     }
