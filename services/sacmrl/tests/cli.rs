@@ -704,4 +704,26 @@ fn experiment_paper_small_budget_runs_every_arm_resumes_and_reports() {
     let again = run(&[]);
     assert_eq!(again.matches(" done in ").count(), 1, "{again}");
     assert!(again.contains("trpo seed 2: eval-a done"), "{again}");
+
+    // The report to check in: SVG figures only, linked as such, the directory named as given.
+    for f in std::fs::read_dir(dir.join("figures")).unwrap() {
+        std::fs::remove_file(f.unwrap().path()).unwrap();
+    }
+    run(&["--report-only", "--figures", "svg"]);
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(report.contains("from `paper`"), "{report}");
+    assert!(!report.contains(".png"), "{report}");
+    for needle in [
+        "figures/fig4-meta-training.svg)",
+        "figures/fig8-ablation-collisions.svg)",
+        "figures/fig7-trpo.svg)",
+    ] {
+        assert!(report.contains(needle), "report lacks {needle}:\n{report}");
+    }
+    let written: Vec<String> = std::fs::read_dir(dir.join("figures"))
+        .unwrap()
+        .map(|f| f.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(written.iter().all(|f| f.ends_with(".svg")), "{written:?}");
+    assert!(written.len() >= 4 + arms.len(), "{written:?}");
 }

@@ -70,6 +70,29 @@ pub struct PaperArgs {
     /// Only write the report from what the output directory holds; run nothing.
     #[arg(long)]
     pub report_only: bool,
+    /// The formats of the report's figures; `svg` for a report to check in (text, small,
+    /// and what a carried directory's path diagrams are).
+    #[arg(long, value_enum, default_value_t = FigureFormats::PngSvg)]
+    pub figures: FigureFormats,
+}
+
+/// Which files each figure of the report is written as; the report links the first one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FigureFormats {
+    /// A PNG to view and an SVG to scale.
+    PngSvg,
+    /// SVG only.
+    Svg,
+}
+
+impl FigureFormats {
+    /// The file extensions written, the one the report links first.
+    pub fn extensions(self) -> &'static [&'static str] {
+        match self {
+            FigureFormats::PngSvg => &["png", "svg"],
+            FigureFormats::Svg => &["svg"],
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -270,6 +293,14 @@ fn run_paper(args: PaperArgs) -> Result<()> {
     // directories.
     let out =
         fs::canonicalize(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
+    let report = report::ReportSpec {
+        out: &out,
+        shown_as: &args.out,
+        seeds: args.seeds,
+        settings: &settings,
+        train_generator: &args.train_generator,
+        figures: args.figures,
+    };
     if !args.report_only {
         let presets = fs::canonicalize(&args.presets)
             .with_context(|| format!("--presets {}", args.presets.display()))?;
@@ -339,7 +370,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             }
         });
         let failures = failures.into_inner().unwrap_or_else(|p| p.into_inner());
-        report::write_report(&out, &arms, args.seeds, &settings, &args.train_generator)?;
+        report::write_report(&report, &arms)?;
         if !failures.is_empty() {
             bail!(
                 "{} pipeline(s) failed (the report shows what finished; run the command again to retry):\n{}",
@@ -348,7 +379,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
             );
         }
     } else {
-        report::write_report(&out, &arms, args.seeds, &settings, &args.train_generator)?;
+        report::write_report(&report, &arms)?;
     }
     eprintln!("report: {}", out.join("report.md").display());
     Ok(())

@@ -18,7 +18,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use super::{Arm, BudgetSettings, Stage, pipeline_dir};
+use super::{Arm, BudgetSettings, FigureFormats, Stage, pipeline_dir};
 use crate::files;
 
 /// One seed's curve: (episodes so far, mean reward per episode of the update's batch).
@@ -297,20 +297,25 @@ fn seed_band(curves: &[Curve]) -> Option<sacmrl_render::Series> {
     })
 }
 
-fn write_figure_pair(
+fn write_figure_files(
     dir: &Path,
     stem: &str,
+    formats: FigureFormats,
     png: impl Fn(&Path) -> Result<(), sacmrl_render::RenderError>,
     svg: impl Fn(&Path) -> Result<(), sacmrl_render::RenderError>,
 ) -> Result<()> {
-    png(&dir.join(format!("{stem}.png"))).with_context(|| format!("drawing {stem}.png"))?;
-    svg(&dir.join(format!("{stem}.svg"))).with_context(|| format!("drawing {stem}.svg"))?;
+    for &ext in formats.extensions() {
+        let path = dir.join(format!("{stem}.{ext}"));
+        let drawn = if ext == "png" { png(&path) } else { svg(&path) };
+        drawn.with_context(|| format!("drawing {stem}.{ext}"))?;
+    }
     Ok(())
 }
 
 fn curves_figure(
     dir: &Path,
     stem: &str,
+    formats: FigureFormats,
     title: &str,
     arms: &[ArmData],
     curves: impl Fn(&ArmData) -> &[Curve],
@@ -333,9 +338,10 @@ fn curves_figure(
         y_label: "mean cumulative reward per episode".into(),
         series,
     };
-    write_figure_pair(
+    write_figure_files(
         dir,
         stem,
+        formats,
         |p| sacmrl_render::write_line_chart_png(&chart, p, 1000, 600),
         |p| sacmrl_render::write_line_chart_svg(&chart, p, 1000, 600),
     )?;
@@ -349,7 +355,12 @@ fn bar(e: Option<Estimate>) -> Option<sacmrl_render::Bar> {
     })
 }
 
-fn bar_figure(dir: &Path, stem: &str, chart: &sacmrl_render::BarChart) -> Result<bool> {
+fn bar_figure(
+    dir: &Path,
+    stem: &str,
+    formats: FigureFormats,
+    chart: &sacmrl_render::BarChart,
+) -> Result<bool> {
     if chart
         .series
         .iter()
@@ -357,9 +368,10 @@ fn bar_figure(dir: &Path, stem: &str, chart: &sacmrl_render::BarChart) -> Result
     {
         return Ok(false);
     }
-    write_figure_pair(
+    write_figure_files(
         dir,
         stem,
+        formats,
         |p| sacmrl_render::write_bar_chart_png(chart, p, 1000, 600),
         |p| sacmrl_render::write_bar_chart_svg(chart, p, 1000, 600),
     )?;
@@ -506,16 +518,30 @@ fn table_markdown(
     s
 }
 
-/// Writes `report.md`, `summary.json` and `figures/` into `out`.
-/// `train_generator` names the training distribution in titles: what `experiment.json`
-/// records, else the one given.
-pub fn write_report(
-    out: &Path,
-    arms: &[Arm],
-    seeds: u64,
-    settings: &BudgetSettings,
-    train_generator: &str,
-) -> Result<()> {
+/// What a report is written from and how.
+pub struct ReportSpec<'a> {
+    /// The experiment's directory (absolute); the report goes into it.
+    pub out: &'a Path,
+    /// The directory as the user named it, for the report's text.
+    pub shown_as: &'a Path,
+    /// Seeds per arm the experiment was asked for.
+    pub seeds: u64,
+    pub settings: &'a BudgetSettings,
+    /// Names the training distribution in titles: what `experiment.json` records, else this.
+    pub train_generator: &'a str,
+    pub figures: FigureFormats,
+}
+
+/// Writes `report.md`, `summary.json` and `figures/` into `spec.out`.
+pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
+    let &ReportSpec {
+        out,
+        shown_as,
+        seeds,
+        settings,
+        train_generator,
+        figures: formats,
+    } = spec;
     let recorded = fs::read_to_string(out.join("experiment.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
@@ -535,6 +561,7 @@ pub fn write_report(
     let fig4 = curves_figure(
         &figures,
         "fig4-meta-training",
+        formats,
         &format!("Meta-training in {}", area.trim_matches('`')),
         &data,
         |a| &a.train_curves,
@@ -542,6 +569,7 @@ pub fn write_report(
     let fig5 = curves_figure(
         &figures,
         "fig5-meta-testing",
+        formats,
         "Meta-testing in Water Area B",
         &data,
         |a| &a.finetune_curves,
@@ -567,7 +595,7 @@ pub fn write_report(
             },
         ],
     };
-    let fig6 = bar_figure(&figures, "fig6-high-risk-collisions", &fig6_chart)?;
+    let fig6 = bar_figure(&figures, "fig6-high-risk-collisions", formats, &fig6_chart)?;
     let ablation: Vec<&ArmData> = data
         .iter()
         .filter(|a| a.preset == "sacmrl" || a.preset == "sacmrl-ts")
@@ -590,22 +618,23 @@ pub fn write_report(
             })
             .collect(),
     };
-    let fig8 =
-        !ablation.is_empty() && bar_figure(&figures, "fig8-ablation-collisions", &fig8_chart)?;
+    let fig8 = !ablation.is_empty()
+        && bar_figure(&figures, "fig8-ablation-collisions", formats, &fig8_chart)?;
     let mut fig7 = Vec::new();
     for a in &data {
         let src = pipeline_dir(out, &a.preset, 1).join(Stage::EvalHighRisk.dir());
-        let mut copied = false;
-        for ext in ["png", "svg"] {
+        // Link the first format there is: a carried pipeline keeps only its SVG diagrams.
+        let mut linked = None;
+        for &ext in formats.extensions() {
             let from = src.join(format!("map-000.{ext}"));
             if from.exists() {
                 let to = figures.join(format!("fig7-{}.{ext}", a.preset));
                 fs::copy(&from, &to).with_context(|| format!("copying {}", from.display()))?;
-                copied = true;
+                linked.get_or_insert(ext);
             }
         }
-        if copied {
-            fig7.push(a);
+        if let Some(ext) = linked {
+            fig7.push((a, ext));
         }
     }
 
@@ -615,7 +644,7 @@ pub fn write_report(
         "Written by `sacmrl experiment paper` from `{}`: {} arm(s) × {seeds} seed(s); training \
          {}, fine-tuning {} updates, {} maps per evaluation (map seed {}). Rerun the command on \
          this directory to resume it or to rewrite this report (`--report-only`).\n\n",
-        out.display(),
+        shown_as.display(),
         data.len(),
         settings
             .train_updates
@@ -768,10 +797,15 @@ pub fn write_report(
     );
 
     md.push_str("\n## Figures\n\n");
+    let first = formats.extensions()[0];
     let figure = |md: &mut String, shown: bool, stem: &str, caption: &str| {
         if shown {
+            let others: String = formats.extensions()[1..]
+                .iter()
+                .map(|ext| format!(" (`figures/{stem}.{ext}`)"))
+                .collect();
             md.push_str(&format!(
-                "![{caption}](figures/{stem}.png)\n\n{caption} (`figures/{stem}.svg`).\n\n"
+                "![{caption}](figures/{stem}.{first})\n\n{caption}{others}.\n\n"
             ));
         } else {
             md.push_str(&format!("{caption}: no data yet.\n\n"));
@@ -795,9 +829,9 @@ pub fn write_report(
         "fig6-high-risk-collisions",
         "Fig. 6: collisions on the high-risk maps, mean over seeds with 95% intervals",
     );
-    for a in &fig7 {
+    for (a, ext) in &fig7 {
         md.push_str(&format!(
-            "![Fig. 7, {0}](figures/fig7-{1}.png)\n\nFig. 7, {0}: the first high-risk map, seed 1, sampled actions.\n\n",
+            "![Fig. 7, {0}](figures/fig7-{1}.{ext})\n\nFig. 7, {0}: the first high-risk map, seed 1, sampled actions.\n\n",
             a.label, a.preset
         ));
     }
