@@ -225,14 +225,6 @@ impl std::fmt::Debug for Scheduler {
     }
 }
 
-/// SplitMix64: a fixed, documented mix of (seed, task id) into a scenario seed.
-fn mix_seed(seed: u64, task_id: u64) -> u64 {
-    let mut z = seed ^ task_id.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 impl Scheduler {
     /// `sampler` is the `[sampler]` table of a training config without `dims` (filled in here
     /// from the generator's free dimensions).
@@ -322,9 +314,11 @@ impl Scheduler {
 
     fn spec(&self, task: &sacmrl_tshr::Task) -> Result<TaskSpec, SchedulerError> {
         let z = self.full_z(&task.z);
-        let scenario = self
-            .generator
-            .generate(&z, mix_seed(self.seed, task.id.0), &self.env)?;
+        let scenario = self.generator.generate(
+            &z,
+            sacmrl_sim::seed::mix_seed(self.seed, task.id.0),
+            &self.env,
+        )?;
         Ok(TaskSpec {
             task_id: task.id.0,
             z,

@@ -34,6 +34,7 @@ pub mod obs;
 pub mod reward;
 pub mod risk;
 pub mod scenario;
+pub mod seed;
 pub mod units;
 pub mod vessel;
 pub mod vo;

@@ -214,6 +214,9 @@ pub fn train(
             let slot = policy_slot.clone();
             let version = policy_version.clone();
             let cfg = config.clone();
+            // Not `sacmrl_sim::seed::mix_seed`: in-process training is bit-reproducible for a
+            // seed, and every recorded result (the shipped policies, docs/results) was trained
+            // with these worker seeds.
             let seed = config
                 .seed
                 .wrapping_add(1 + w as u64)

@@ -118,14 +118,10 @@ struct Outgoing {
     delivered: bool,
 }
 
+/// The seed of a worker's episodes: the run seed mixed with the worker's id.
 fn worker_seed(run_seed: u64, worker_id: &str) -> u64 {
-    // FNV-1a of the id, mixed with the run seed.
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in worker_id.bytes() {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h ^ run_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+    use sacmrl_sim::seed::{mix_seed, name_stream};
+    mix_seed(run_seed, name_stream(worker_id))
 }
 
 fn retryable(code: Code) -> bool {

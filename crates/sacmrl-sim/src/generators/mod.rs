@@ -232,15 +232,14 @@ fn point_segment_distance_m(p: Vec2, a: Vec2, b: Vec2) -> f64 {
     p.distance(a.add(ab.scale(t)))
 }
 
-/// A seed for retry `salt` of a generation, decorrelated from `seed` (SplitMix64 finaliser).
+/// A seed for retry `salt` of a generation: the map seed itself for the first attempt, so a
+/// map that is valid at once is the seed's own draw, else decorrelated from it.
 fn derived_seed(seed: u64, salt: u64) -> u64 {
     if salt == 0 {
-        return seed;
+        seed
+    } else {
+        crate::seed::mix_seed(seed, salt)
     }
-    let mut x = seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
 }
 
 /// An integer dimension: `dim.value(z)` rounded to the nearest integer, clamped to
