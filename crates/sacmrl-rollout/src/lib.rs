@@ -5,8 +5,8 @@
 //!
 //! Design decisions:
 //! - No libtorch, no async: the worker is a plain struct that a thread, a process or a test
-//!   drives step by step; tasks come from a [`TaskSupplier`] (the scheduler role in process, a
-//!   gRPC client later).
+//!   drives step by step; tasks come from a [`TaskSupplier`] (the scheduler role in process
+//!   in `sacmrl-train`, the tasks a rollout-worker service leased over gRPC).
 //! - Everything the learner needs to recompute the loss travels with a chunk: observations, the
 //!   RL² inputs (previous action, reward, done), communication masks, the acting mask, actions,
 //!   behaviour log-probs and values, rewards, per-vessel done flags, the policy version and the
