@@ -1,9 +1,9 @@
 //! Every file in configs/ parses with the parser of its kind, and a deliberately wrong fixture
 //! fails with a message naming the bad key and its line.
 
+use sacmrl_config::TrainConfig;
 use sacmrl_sim::{EnvConfig, Scenario};
 use sacmrl_tests::{files_with_extension, repo_root};
-use sacmrl_train::TrainConfig;
 
 #[test]
 fn every_scenario_file_parses_and_validates() {

@@ -6,14 +6,15 @@
 //! Design decisions:
 //! - No libtorch: the scheduler service loads, validates and serves this config without linking
 //!   tch. What needs tch (building the learner, the tch device of a `DeviceChoice`, combining
-//!   loss tensors) lives in `sacmrl-learner` and `sacmrl-train`, which re-export these types at
-//!   their old paths (`sacmrl_train::TrainConfig`, `sacmrl_learner::learner::LearnerConfig`, ...).
+//!   loss tensors) lives in `sacmrl-learner` and `sacmrl-train`. `TrainConfig` is imported
+//!   from here only; `sacmrl-learner` re-exports the learner's settings at their old paths
+//!   (`sacmrl_learner::learner::LearnerConfig`, ...).
 //! - Errors carry the messages the crates that re-export them show; `sacmrl_train::TrainError`
 //!   converts from `ConfigError` variant by variant.
 
 pub mod learner;
 pub mod objectives;
-pub mod train;
+mod train;
 
 pub use learner::{
     Critic, DeviceChoice, LearnerConfig, LearnerConfigError, Ma2clConfig, PolicyUpdate,

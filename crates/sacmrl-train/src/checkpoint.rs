@@ -52,7 +52,8 @@ use sacmrl_infer::PolicyWeights;
 use sacmrl_learner::learner::Learner;
 use sacmrl_scheduler::SchedulerState;
 
-use crate::{BuildLearner as _, TrainConfig, TrainError};
+use crate::{BuildLearner as _, TrainError};
+use sacmrl_config::TrainConfig;
 
 /// The checkpoint directory inside a run directory.
 pub const CHECKPOINT: &str = "checkpoint";

@@ -1,8 +1,8 @@
-//! The training config. The data, its `base` merging and its validation live in `sacmrl-config`
-//! (which links no libtorch, so the scheduler service can load it) and are re-exported here;
-//! this module adds what needs tch: building the learner.
+//! What a training config needs tch for: building the learner. The config itself, its `base`
+//! merging and its validation are `sacmrl_config::TrainConfig` (no libtorch, so the scheduler
+//! service loads it too); that is its one import path.
 
-pub use sacmrl_config::train::{EvalSection, ModelSection, RunSection, TrainConfig};
+use sacmrl_config::TrainConfig;
 pub use sacmrl_config::{ConfigError, LearnerConfig};
 
 use crate::TrainError;

@@ -30,9 +30,10 @@ use sacmrl_rollout::MetaRollout;
 use sacmrl_scheduler::SchedulerState;
 use sacmrl_sim::generators::ScenarioGenerator;
 
+use crate::TrainError;
 use crate::checkpoint::{self, CHECKPOINT, LEARNER_WEIGHTS, Manifest, TRAINING_CSV, io_err};
 use crate::figures::{CurvePoint, training_curves};
-use crate::{TrainConfig, TrainError};
+use sacmrl_config::TrainConfig;
 
 /// What the driver reports after each update.
 #[derive(Debug, Clone, Default, Serialize)]

@@ -14,7 +14,7 @@ use sacmrl_sim::generators;
 use sacmrl_sim::{Controller, EnvConfig, Outcome, Scenario};
 
 use crate::TrainError;
-use crate::config::TrainConfig;
+use sacmrl_config::TrainConfig;
 
 /// Who steers the `policy` vessels during evaluation.
 #[derive(Debug, Clone)]

@@ -25,7 +25,7 @@ pub mod figures;
 pub mod suite;
 pub mod trainer;
 
-pub use config::{BuildLearner, TrainConfig};
+pub use config::BuildLearner;
 pub use driver::{Progress, ProgressSink};
 pub use eval::{CheckpointPolicy, EvalController, EvalReport, evaluate, generate_maps};
 pub use suite::{Family, FamilyMetrics, SuiteEntry, SuiteReport, run_suite};

@@ -38,8 +38,8 @@ use sacmrl_sim::risk::{ColregsThresholds, EncounterClass, Kinematics, classify_e
 use sacmrl_sim::{EnvConfig, Outcome, Scenario};
 
 use crate::TrainError;
-use crate::config::TrainConfig;
 use crate::eval::{EvalController, evaluate, generate_maps};
+use sacmrl_config::TrainConfig;
 
 /// Water Area B as shipped, so the suite runs without the `configs/` directory.
 pub const WATER_AREA_B_TOML: &str = sacmrl_sim::generators::water_area_b::SCENARIO_TOML;

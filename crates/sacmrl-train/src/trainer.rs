@@ -25,13 +25,14 @@ use sacmrl_infer::PolicyWeights;
 use sacmrl_rollout::{MetaRollout, RolloutError, RolloutWorker, TaskSupplier};
 use sacmrl_scheduler::{Scheduler, SchedulerState, TaskSpec};
 
+use crate::TrainError;
 pub use crate::checkpoint::{
     Counters, checkpoint_dir, read_config as checkpoint_config, read_weights as checkpoint_weights,
 };
 use crate::checkpoint::{Restored, Resume};
 pub use crate::driver::{CSV_HEADER, Progress, ProgressSink, batch_progress, csv_row};
 use crate::driver::{DriverIo, MetaRolloutSource, SchedulerLink, WeightsSink, drive};
-use crate::{TrainConfig, TrainError};
+use sacmrl_config::TrainConfig;
 
 /// The result of a run.
 #[derive(Debug, Clone)]

@@ -4,10 +4,11 @@
 
 use std::path::Path;
 
+use sacmrl_config::TrainConfig;
 use sacmrl_config::objectives::OuterCombination;
 use sacmrl_config::{Critic, PolicyUpdate};
 use sacmrl_train::trainer::checkpoint_weights;
-use sacmrl_train::{EvalController, TrainConfig, evaluate, generate_maps, train};
+use sacmrl_train::{EvalController, evaluate, generate_maps, train};
 
 fn repo_root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -5,9 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
+use sacmrl_config::TrainConfig;
 use sacmrl_train::checkpoint::{self, Manifest, Resume};
 use sacmrl_train::driver::ProgressSink;
-use sacmrl_train::{Progress, TrainConfig, TrainError, train};
+use sacmrl_train::{Progress, TrainError, train};
 
 mod common;
 use common::{serial, small_config};

@@ -6,6 +6,7 @@
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
+use sacmrl_config::TrainConfig;
 use sacmrl_infer::PolicyWeights;
 use sacmrl_rollout::{MetaRollout, RolloutWorker};
 use sacmrl_scheduler::SchedulerState;
@@ -14,7 +15,7 @@ use sacmrl_train::driver::{
     CSV_HEADER, DriverIo, MetaRolloutSource, ProgressSink, SchedulerLink, WeightsSink, drive,
 };
 use sacmrl_train::trainer::SharedScheduler;
-use sacmrl_train::{Progress, TrainConfig, TrainError, train};
+use sacmrl_train::{Progress, TrainError, train};
 
 mod common;
 use common::{serial, small_config};

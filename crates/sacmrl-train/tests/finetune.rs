@@ -3,8 +3,9 @@
 
 mod common;
 
+use sacmrl_config::TrainConfig;
 use sacmrl_train::checkpoint::{self, Resume};
-use sacmrl_train::{Progress, TrainConfig, train};
+use sacmrl_train::{Progress, train};
 
 use common::{serial, small_config};
 

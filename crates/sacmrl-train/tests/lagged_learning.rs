@@ -8,10 +8,11 @@ use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
+use sacmrl_config::TrainConfig;
 use sacmrl_infer::PolicyWeights;
 use sacmrl_rollout::{MetaRollout, RolloutWorker};
 use sacmrl_train::trainer::SharedScheduler;
-use sacmrl_train::{BuildLearner as _, EvalController, TrainConfig, evaluate, generate_maps};
+use sacmrl_train::{BuildLearner as _, EvalController, evaluate, generate_maps};
 
 fn repo_root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))

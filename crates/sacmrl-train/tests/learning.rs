@@ -4,9 +4,10 @@
 
 use std::path::Path;
 
+use sacmrl_config::TrainConfig;
 use sacmrl_sim::Controller;
 use sacmrl_train::trainer::checkpoint_weights;
-use sacmrl_train::{EvalController, TrainConfig, evaluate, generate_maps, train};
+use sacmrl_train::{EvalController, evaluate, generate_maps, train};
 
 fn repo_root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))

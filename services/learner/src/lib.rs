@@ -41,11 +41,11 @@ use std::time::Duration;
 use anyhow::Context as _;
 use prost::Message as _;
 
+use sacmrl_config::TrainConfig;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::learner_server::LearnerServer;
 use sacmrl_proto::v1::scheduler_client::SchedulerClient;
 use sacmrl_runtime::Shutdown;
-use sacmrl_train::TrainConfig;
 
 use crate::state::{Shared, SharedSettings, Snapshot, Transport};
 

@@ -12,15 +12,16 @@ use std::time::Duration;
 
 use tokio::sync::mpsc;
 
+use sacmrl_config::TrainConfig;
 use sacmrl_infer::PolicyWeights;
 use sacmrl_proto::v1;
 use sacmrl_rollout::MetaRollout;
 use sacmrl_scheduler::SchedulerState;
+use sacmrl_train::TrainError;
 use sacmrl_train::checkpoint::{Manifest, Resume};
 use sacmrl_train::driver::{
     DriverIo, MetaRolloutSource, Progress, ProgressSink, SchedulerLink, WeightsSink, drive,
 };
-use sacmrl_train::{TrainConfig, TrainError};
 
 use crate::state::{Ingested, Shared, Snapshot, TrainProgress};
 

@@ -96,7 +96,7 @@ pub enum BenchCommand {
 }
 
 pub(crate) fn worker_for(
-    config: &sacmrl_train::TrainConfig,
+    config: &sacmrl_config::TrainConfig,
 ) -> Result<(
     sacmrl_rollout::RolloutWorker,
     SharedScheduler,
@@ -163,7 +163,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             threads,
             json,
         } => {
-            let mut config = sacmrl_train::TrainConfig::load(&config)?;
+            let mut config = sacmrl_config::TrainConfig::load(&config)?;
             if let Some(device) = device {
                 config.learner.device =
                     serde_json::from_value(serde_json::Value::String(device))
@@ -231,7 +231,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             seconds,
             json,
         } => {
-            let config = sacmrl_train::TrainConfig::load(&config)?;
+            let config = sacmrl_config::TrainConfig::load(&config)?;
             let (mut worker, mut supplier, _) = worker_for(&config)?;
             for _ in 0..20 {
                 worker.step(&mut supplier)?;

@@ -16,7 +16,7 @@ use sacmrl_proto::v1::learner_server::{Learner as LearnerApi, LearnerServer};
 use sacmrl_rollout::MetaRollout;
 
 /// A real chunk stream: meta-rollouts of the config's task with its untrained policy.
-fn chunk_stream(config: &sacmrl_train::TrainConfig, n: usize) -> Result<Vec<MetaRollout>> {
+fn chunk_stream(config: &sacmrl_config::TrainConfig, n: usize) -> Result<Vec<MetaRollout>> {
     let (mut worker, mut supplier, _) = crate::bench::worker_for(config)?;
     let mut out = Vec::with_capacity(n);
     while out.len() < n {
@@ -276,7 +276,7 @@ fn bench_grpc(
 
 /// `sacmrl bench transport`.
 pub fn transport(config: &Path, meta_rollouts: usize, repeats: usize, json: bool) -> Result<()> {
-    let cfg = sacmrl_train::TrainConfig::load(config)?;
+    let cfg = sacmrl_config::TrainConfig::load(config)?;
     let stream = chunk_stream(&cfg, meta_rollouts)?;
     let expect = sacmrl_learner_svc::expectations(&cfg)?;
     let shm = bench_shm(&stream, repeats, &expect)?;

@@ -33,10 +33,11 @@ use clap::Args;
 use serde::{Deserialize, Serialize};
 use tonic::{Request, Response, Status};
 
+use sacmrl_config::TrainConfig;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::control_server::{Control, ControlServer};
 use sacmrl_proto::v1::learner_client::LearnerClient;
-use sacmrl_train::{TrainConfig, checkpoint};
+use sacmrl_train::checkpoint;
 
 /// Where a local training listens; `<out>/cluster.json` and the discovery file.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -8,12 +8,12 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use sacmrl_config::TrainConfig;
 use sacmrl_rollout::ActionSelection;
 use sacmrl_sim::{Controller, EnvConfig, Scenario};
 use sacmrl_train::trainer::{checkpoint_config, checkpoint_weights};
 use sacmrl_train::{
-    BuildLearner as _, CheckpointPolicy, EvalController, EvalReport, TrainConfig, evaluate,
-    generate_maps, train,
+    BuildLearner as _, CheckpointPolicy, EvalController, EvalReport, evaluate, generate_maps, train,
 };
 
 use crate::files;

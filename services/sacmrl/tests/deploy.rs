@@ -12,10 +12,10 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use clap::Parser;
+use sacmrl_config::TrainConfig;
 use sacmrl_learner_svc::LearnerCli;
 use sacmrl_rollout_worker::{TransportKind, WorkerCli};
 use sacmrl_scheduler_svc::SchedulerCli;
-use sacmrl_train::TrainConfig;
 use serde::Deserialize;
 use serde_json::Value;
 

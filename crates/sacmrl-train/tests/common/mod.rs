@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use sacmrl_train::TrainConfig;
+use sacmrl_config::TrainConfig;
 
 /// Runs one at a time: libtorch's random generator, which seeds a learner's initial weights,
 /// is one per process.

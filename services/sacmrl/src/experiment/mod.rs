@@ -307,7 +307,7 @@ fn run_paper(args: PaperArgs) -> Result<()> {
         for arm in &arms {
             let preset = presets.join(format!("{}.toml", arm.preset));
             // Loaded once here, so that a broken preset fails before any training starts.
-            sacmrl_train::TrainConfig::load(&preset)
+            sacmrl_config::TrainConfig::load(&preset)
                 .with_context(|| format!("arm `{}`: {}", arm.preset, preset.display()))?;
         }
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -549,7 +549,7 @@ impl Plan {
                 let mut a: Vec<String> = vec![command.into()];
                 if resumable(&stage_dir)? {
                     // To this run's budget: a resumed run keeps its own config otherwise.
-                    let updates = sacmrl_train::TrainConfig::load(config)
+                    let updates = sacmrl_config::TrainConfig::load(config)
                         .with_context(|| format!("reading {}", config.display()))?
                         .run
                         .updates;
@@ -610,13 +610,13 @@ mod tests {
             assert!(preset.exists(), "{}", preset.display());
             let train = dir.path().join(format!("{}.toml", arm.preset));
             std::fs::write(&train, p.train_config(arm)).unwrap();
-            let config = sacmrl_train::TrainConfig::load(&train).unwrap();
+            let config = sacmrl_config::TrainConfig::load(&train).unwrap();
             config.validate().unwrap();
             assert_eq!(config.task.generator, "water-area-a");
             assert_eq!(config.name, arm.preset);
             let finetune = dir.path().join(format!("{}-ft.toml", arm.preset));
             std::fs::write(&finetune, p.finetune_config(&train)).unwrap();
-            let ft = sacmrl_train::TrainConfig::load(&finetune).unwrap();
+            let ft = sacmrl_config::TrainConfig::load(&finetune).unwrap();
             ft.validate().unwrap();
             assert_eq!(ft.task.generator, "water-area-b");
             assert_eq!(ft.run.updates, 125);
@@ -635,14 +635,14 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let train = dir.path().join("t.toml");
         std::fs::write(&train, p.train_config(ARMS[0])).unwrap();
-        let config = sacmrl_train::TrainConfig::load(&train).unwrap();
+        let config = sacmrl_config::TrainConfig::load(&train).unwrap();
         assert_eq!(config.run.updates, 3);
         assert_eq!(config.learner.meta_rollouts_per_update, 4);
         assert_eq!(config.worker.n_envs, 4);
         // The short budget keeps the batch and cuts the updates to a tenth.
         let p = plan(Budget::Short.settings());
         std::fs::write(&train, p.train_config(ARMS[0])).unwrap();
-        let config = sacmrl_train::TrainConfig::load(&train).unwrap();
+        let config = sacmrl_config::TrainConfig::load(&train).unwrap();
         assert_eq!(config.run.updates, 63);
         assert_eq!(config.learner.meta_rollouts_per_update, 16);
     }

@@ -226,7 +226,7 @@ const EVAL_STAGES: [Stage; 5] = [
 ];
 
 fn episodes_per_task(config: &Path) -> f64 {
-    sacmrl_train::TrainConfig::load(config)
+    sacmrl_config::TrainConfig::load(config)
         .map(|c| c.task.episodes_per_task as f64)
         .unwrap_or(1.0)
 }
