@@ -772,6 +772,65 @@ mod tests {
         (worker, sched)
     }
 
+    fn summary(returns: &[(bool, f64)]) -> EpisodeSummary {
+        EpisodeSummary {
+            env_index: 0,
+            scenario: "s".into(),
+            steps: 10,
+            duration_s: 100.0,
+            vessels: returns
+                .iter()
+                .enumerate()
+                .map(
+                    |(i, &(is_agent, episode_return))| sacmrl_sim::VesselOutcome {
+                        name: format!("V{i}"),
+                        is_agent,
+                        controller: sacmrl_sim::Controller::Policy,
+                        outcome: sacmrl_sim::Outcome::Goal,
+                        collided_with: None,
+                        min_separation_m: 1000.0,
+                        episode_return,
+                        steps: 10,
+                        path_length_m: 500.0,
+                    },
+                )
+                .collect(),
+        }
+    }
+
+    /// The task's score: per episode the mean over its policy vessels (scripted vessels'
+    /// returns do not count), summed over the episodes; an episode without one adds 0.
+    #[test]
+    fn meta_return_sums_each_episodes_mean_policy_return() {
+        let episodes = [
+            summary(&[(true, 2.0), (true, 4.0), (false, 100.0)]),
+            summary(&[(false, -50.0)]),
+            summary(&[(true, -1.5)]),
+        ];
+        assert_eq!(meta_return(&episodes), 3.0 + 0.0 - 1.5);
+        assert_eq!(meta_return(&[]), 0.0);
+    }
+
+    /// Three vessels on a ring of radius 1000 m are 1732 m apart: within a 2000 m range every
+    /// other vessel is in the mask, within 1500 m none is, and never the vessel itself; rows
+    /// have the stride of `max_vessels`, and slots without a vessel stay 0.
+    #[test]
+    fn comm_mask_marks_other_vessels_within_range() {
+        let scenario = Arc::new(sacmrl_sim::fixtures::ring_crossing(3, 1000.0));
+        let max_v = 4;
+        let env = BatchEnv::new(EnvConfig::default(), 1, max_v, scenario).unwrap();
+        let mut mask = vec![f32::NAN; max_v * max_v];
+        comm_mask_for_env(&env, 0, 2000.0, &mut mask);
+        for i in 0..max_v {
+            for j in 0..max_v {
+                let want = if i < 3 && j < 3 && i != j { 1.0 } else { 0.0 };
+                assert_eq!(mask[i * max_v + j], want, "({i}, {j}): {mask:?}");
+            }
+        }
+        comm_mask_for_env(&env, 0, 1500.0, &mut mask);
+        assert!(mask.iter().all(|&m| m == 0.0), "{mask:?}");
+    }
+
     #[test]
     fn meta_rollouts_have_k_episodes_and_consistent_chunks() {
         let (mut worker, mut sched) = setup(2);
