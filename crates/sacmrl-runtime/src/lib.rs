@@ -233,3 +233,82 @@ pub async fn set_not_serving(reporter: &tonic_health::server::HealthReporter, se
             .await;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ready_file_names_role_address_process_and_metrics() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ready.json");
+        let addr: SocketAddr = "127.0.0.1:50051".parse().unwrap();
+        let metrics: SocketAddr = "127.0.0.1:9100".parse().unwrap();
+        write_ready_file_with_metrics(&path, "scheduler", addr, Some(metrics)).unwrap();
+        let ready: ReadyFile =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(
+            ready,
+            ReadyFile {
+                role: "scheduler".into(),
+                addr: "127.0.0.1:50051".into(),
+                pid: std::process::id(),
+                metrics_addr: Some("127.0.0.1:9100".into()),
+            }
+        );
+        // Without a metrics endpoint the key is left out, and the file is replaced whole.
+        write_ready_file(&path, "learner", addr).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(!text.contains("metrics_addr"), "{text}");
+        let ready: ReadyFile = serde_json::from_str(&text).unwrap();
+        assert_eq!(ready.role, "learner");
+        assert_eq!(ready.metrics_addr, None);
+    }
+
+    /// Every clone sees the trigger, and every waiter wakes, including one that starts waiting
+    /// after it.
+    #[test]
+    fn shutdown_reaches_every_clone_and_waiter() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let shutdown = Shutdown::new();
+            let clones: Vec<Shutdown> = (0..3).map(|_| shutdown.clone()).collect();
+            assert!(clones.iter().all(|s| !s.is_triggered()));
+            let waiters: Vec<_> = clones
+                .iter()
+                .cloned()
+                .map(|s| tokio::spawn(async move { s.wait().await }))
+                .collect();
+            tokio::task::yield_now().await;
+            shutdown.trigger();
+            for w in waiters {
+                tokio::time::timeout(Duration::from_secs(5), w)
+                    .await
+                    .expect("a waiter woke")
+                    .unwrap();
+            }
+            assert!(clones.iter().all(Shutdown::is_triggered));
+            tokio::time::timeout(Duration::from_secs(5), clones[0].wait())
+                .await
+                .expect("waiting after the trigger returns at once");
+        });
+    }
+
+    #[test]
+    fn bind_port_zero_picks_a_free_port() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let (_listener, addr) = bind("127.0.0.1:0").await.unwrap();
+            assert!(addr.ip().is_loopback());
+            assert_ne!(addr.port(), 0);
+            // The port is taken while the listener lives.
+            assert!(bind(&addr.to_string()).await.is_err());
+        });
+    }
+}

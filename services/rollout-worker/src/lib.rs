@@ -688,3 +688,101 @@ pub fn run_cli(cli: WorkerCli) -> anyhow::Result<()> {
     let shutdown = Shutdown::with_signal_thread()?;
     run(cli, shutdown)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The transient statuses a restarted or overloaded server answers with are retried;
+    /// what a retry cannot change (a bad request, a refused token) is not.
+    #[test]
+    fn only_transient_statuses_are_retried() {
+        for code in [
+            Code::Unavailable,
+            Code::Unknown,
+            Code::DeadlineExceeded,
+            Code::ResourceExhausted,
+            Code::Cancelled,
+        ] {
+            assert!(retryable(code), "{code:?}");
+        }
+        for code in [
+            Code::InvalidArgument,
+            Code::Unauthenticated,
+            Code::PermissionDenied,
+            Code::NotFound,
+            Code::FailedPrecondition,
+            Code::Internal,
+        ] {
+            assert!(!retryable(code), "{code:?}");
+        }
+    }
+
+    #[test]
+    fn worker_seeds_differ_by_id_and_run_seed() {
+        assert_eq!(worker_seed(7, "w-1"), worker_seed(7, "w-1"));
+        let seeds: HashSet<u64> = ["w-0", "w-1", "w-2", "a", ""]
+            .iter()
+            .flat_map(|id| (0..4).map(move |s| worker_seed(s, id)))
+            .collect();
+        assert_eq!(seeds.len(), 20);
+    }
+
+    fn runtime() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+    }
+
+    /// Two `Unavailable` answers, then success: three calls, one value.
+    #[test]
+    fn with_retry_retries_transient_failures_until_success() {
+        let calls = AtomicU64::new(0);
+        let got = runtime().block_on(with_retry("lease", &Shutdown::new(), || {
+            let n = calls.fetch_add(1, Ordering::SeqCst);
+            async move {
+                if n < 2 {
+                    Err(tonic::Status::unavailable("restarting"))
+                } else {
+                    Ok(n)
+                }
+            }
+        }));
+        assert_eq!(got.unwrap(), 2);
+        assert_eq!(calls.load(Ordering::SeqCst), 3);
+    }
+
+    #[test]
+    fn with_retry_returns_a_permanent_failure_at_once() {
+        let calls = AtomicU64::new(0);
+        let got: Result<(), _> = runtime().block_on(with_retry("report", &Shutdown::new(), || {
+            calls.fetch_add(1, Ordering::SeqCst);
+            async { Err(tonic::Status::invalid_argument("bad chunk")) }
+        }));
+        assert_eq!(got.unwrap_err().code(), Code::InvalidArgument);
+        assert_eq!(calls.load(Ordering::SeqCst), 1);
+    }
+
+    /// A server that never comes back does not hold a worker that is shutting down.
+    #[test]
+    fn with_retry_gives_up_on_shutdown() {
+        let shutdown = Shutdown::new();
+        let got: Result<(), _> = runtime().block_on(async {
+            let s = shutdown.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                s.trigger();
+            });
+            tokio::time::timeout(
+                Duration::from_secs(10),
+                with_retry("lease", &shutdown, || async {
+                    Err(tonic::Status::unavailable("gone"))
+                }),
+            )
+            .await
+            .expect("with_retry returned after the shutdown")
+        });
+        assert_eq!(got.unwrap_err().code(), Code::Cancelled);
+    }
+}
