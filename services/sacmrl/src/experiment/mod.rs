@@ -301,7 +301,9 @@ fn run_paper(args: PaperArgs) -> Result<()> {
         train_generator: &args.train_generator,
         figures: args.figures,
     };
-    if !args.report_only {
+    let failures = if args.report_only {
+        Vec::new()
+    } else {
         let presets = fs::canonicalize(&args.presets)
             .with_context(|| format!("--presets {}", args.presets.display()))?;
         for arm in &arms {
@@ -369,17 +371,15 @@ fn run_paper(args: PaperArgs) -> Result<()> {
                 });
             }
         });
-        let failures = failures.into_inner().unwrap_or_else(|p| p.into_inner());
-        report::write_report(&report, &arms)?;
-        if !failures.is_empty() {
-            bail!(
-                "{} pipeline(s) failed (the report shows what finished; run the command again to retry):\n{}",
-                failures.len(),
-                failures.join("\n")
-            );
-        }
-    } else {
-        report::write_report(&report, &arms)?;
+        failures.into_inner().unwrap_or_else(|p| p.into_inner())
+    };
+    report::write_report(&report, &arms)?;
+    if !failures.is_empty() {
+        bail!(
+            "{} pipeline(s) failed (the report shows what finished; run the command again to retry):\n{}",
+            failures.len(),
+            failures.join("\n")
+        );
     }
     eprintln!("report: {}", out.join("report.md").display());
     Ok(())
