@@ -483,6 +483,22 @@ impl EnvConfig {
         self.vessel_types.get(name)
     }
 
+    /// The type `type_name` of the vessel `vessel`, or the error that names both and the types
+    /// this config knows.
+    pub fn vessel_type_of(&self, vessel: &str, type_name: &str) -> Result<&VesselType> {
+        self.vessel_type(type_name)
+            .ok_or_else(|| SimError::UnknownVesselType {
+                vessel: vessel.into(),
+                vessel_type: type_name.into(),
+                known: self
+                    .vessel_types
+                    .keys()
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
+    }
+
     /// Checks every range; errors name the field and the value.
     pub fn validate(&self) -> Result<()> {
         fn bad(field: &str, value: impl ToString, message: &str) -> SimError {

@@ -408,19 +408,7 @@ impl BatchEnv {
             slot.status = VesselStatus::Done(Outcome::Timeout);
         }
         for (v, spec) in scenario.vessels.iter().enumerate() {
-            let t = self.config.vessel_type(&spec.vessel_type).ok_or_else(|| {
-                SimError::UnknownVesselType {
-                    vessel: spec.name.clone(),
-                    vessel_type: spec.vessel_type.clone(),
-                    known: self
-                        .config
-                        .vessel_types
-                        .keys()
-                        .cloned()
-                        .collect::<Vec<_>>()
-                        .join(", "),
-                }
-            })?;
+            let t = self.config.vessel_type_of(&spec.name, &spec.vessel_type)?;
             let slot = &mut self.slots[base + v];
             slot.state =
                 VesselState::new(spec.x_m, spec.y_m, wrap_pi(deg_to_rad(spec.heading_deg)));

@@ -33,7 +33,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::{
-    MAX_ATTEMPTS, ScenarioGenerator, Vec2, ZDim, check_z, derived_seed, describe_z,
+    ScenarioGenerator, Vec2, ZDim, check_z, derived_seed, describe_z, generate_validated,
     min_start_separation_m, obstacle_clearance_m, point_segment_distance_m, round_scenario,
     route_time_budget_s, shift_to_origin,
 };
@@ -299,19 +299,9 @@ impl ScenarioGenerator for HighRisk {
 
     fn generate(&self, z: &[f64], seed: u64, env: &EnvConfig) -> Result<Scenario> {
         check_z(self, z)?;
-        let mut last_error = None;
-        for attempt in 0..MAX_ATTEMPTS {
-            let s = self.build(z, seed, attempt, env, false)?;
-            match s.validate(env) {
-                Ok(()) => return Ok(s),
-                Err(e) => last_error = Some(e),
-            }
-        }
-        let s = self.build(z, seed, 0, env, true)?;
-        match s.validate(env) {
-            Ok(()) => Ok(s),
-            Err(e) => Err(last_error.unwrap_or(e)),
-        }
+        generate_validated(env, |attempt, fallback| {
+            self.build(z, seed, attempt, env, fallback)
+        })
     }
 }
 
@@ -325,18 +315,7 @@ impl HighRisk {
         env: &EnvConfig,
         centreline: bool,
     ) -> Result<Scenario> {
-        let vessel_type =
-            env.vessel_type(VESSEL_TYPE)
-                .ok_or_else(|| SimError::UnknownVesselType {
-                    vessel: "A".into(),
-                    vessel_type: VESSEL_TYPE.into(),
-                    known: env
-                        .vessel_types
-                        .keys()
-                        .cloned()
-                        .collect::<Vec<_>>()
-                        .join(", "),
-                })?;
+        let vessel_type = env.vessel_type_of("A", VESSEL_TYPE)?;
         let mut rng = ChaCha8Rng::seed_from_u64(derived_seed(seed, attempt));
         let service_speed = vessel_type.service_speed_mps;
         let clearance = obstacle_clearance_m(env, vessel_type.length_m);

@@ -169,6 +169,29 @@ pub fn configured(name: &str, scripted: Option<Controller>) -> Result<Box<dyn Sc
 /// its minimal layout.
 const MAX_ATTEMPTS: u64 = 8;
 
+/// The generation loop of the generators that build from a derived seed: `build(attempt,
+/// fallback)` for attempts 0..[`MAX_ATTEMPTS`] until one validates, then once with the
+/// generator's fallback layout (`fallback = true`, attempt 0); when that fails too, the first
+/// attempts' last validation error.
+fn generate_validated(
+    env: &EnvConfig,
+    mut build: impl FnMut(u64, bool) -> Result<Scenario>,
+) -> Result<Scenario> {
+    let mut last_error = None;
+    for attempt in 0..MAX_ATTEMPTS {
+        let s = build(attempt, false)?;
+        match s.validate(env) {
+            Ok(()) => return Ok(s),
+            Err(e) => last_error = Some(e),
+        }
+    }
+    let s = build(0, true)?;
+    match s.validate(env) {
+        Ok(()) => Ok(s),
+        Err(e) => Err(last_error.unwrap_or(e)),
+    }
+}
+
 /// A plane vector: x east, y north (metres, or m/s for velocities).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Vec2 {

@@ -163,18 +163,7 @@ impl ScenarioGenerator for WaterAreaB {
             (W_DELAY, Some(W_LATERAL), W_SPEED),
         ];
         for (v, (delay, lateral, speed)) in s.vessels.iter_mut().zip(per_vessel) {
-            let vessel_type =
-                env.vessel_type(&v.vessel_type)
-                    .ok_or_else(|| SimError::UnknownVesselType {
-                        vessel: v.name.clone(),
-                        vessel_type: v.vessel_type.clone(),
-                        known: env
-                            .vessel_types
-                            .keys()
-                            .cloned()
-                            .collect::<Vec<_>>()
-                            .join(", "),
-                    })?;
+            let vessel_type = env.vessel_type_of(&v.name, &v.vessel_type)?;
             let start = Vec2::new(v.x_m, v.y_m);
             let goal = Vec2::new(v.goal_x_m, v.goal_y_m);
             let track = goal.sub(start);
