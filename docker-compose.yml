@@ -23,6 +23,7 @@
 #   SACMRL_PROMETHEUS_PORT, SACMRL_GRAFANA_PORT   host ports, bound to 127.0.0.1
 #   SACMRL_TAG               image tag (latest)
 #   SACMRL_SECRETS_DIR       the directory of `sacmrl secrets generate` (./secrets)
+#   SACMRL_LOG_FORMAT        text (default) or json: one JSON object per log line, with the role
 #
 # Shared memory: the workers join the learner's IPC namespace (one /dev/shm, sized by the
 # learner's shm_size; Docker's default 64 MB is too small) and share /tmp/iceoryx2 with it, which
@@ -44,6 +45,8 @@ services:
       - --tls-key=/run/secrets/sacmrl-server-key
       - --worker-token-file=/run/secrets/sacmrl-worker-token
       - --admin-token-file=/run/secrets/sacmrl-admin-token
+    environment:
+      SACMRL_LOG_FORMAT: ${SACMRL_LOG_FORMAT:-text}
     secrets:
       - sacmrl-server-cert
       - sacmrl-server-key
@@ -75,6 +78,8 @@ services:
       - --worker-token-file=/run/secrets/sacmrl-worker-token
       - --admin-token-file=/run/secrets/sacmrl-admin-token
       - --token-file=/run/secrets/sacmrl-worker-token
+    environment:
+      SACMRL_LOG_FORMAT: ${SACMRL_LOG_FORMAT:-text}
     secrets:
       - sacmrl-ca
       - sacmrl-server-cert
@@ -108,6 +113,8 @@ services:
       - --metrics-listen=0.0.0.0:9103
       - --tls-ca=/run/secrets/sacmrl-ca
       - --token-file=/run/secrets/sacmrl-worker-token
+    environment:
+      SACMRL_LOG_FORMAT: ${SACMRL_LOG_FORMAT:-text}
     secrets:
       - sacmrl-ca
       - sacmrl-worker-token

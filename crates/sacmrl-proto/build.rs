@@ -30,6 +30,10 @@ fn main() {
         .emit_rerun_if_changed(false)
         // Bad request bytes are INVALID_ARGUMENT, not INTERNAL (src/codec.rs).
         .codec_path("crate::codec::SacmrlCodec")
+        // `sacmrl status --json` prints the status message itself (field names as in the proto).
+        .type_attribute(".sacmrl.v1.TrainingStatus", "#[derive(serde::Serialize)]")
+        .type_attribute(".sacmrl.v1.WorkerInfo", "#[derive(serde::Serialize)]")
+        .type_attribute(".sacmrl.v1.RejectCount", "#[derive(serde::Serialize)]")
         .compile_fds(fds)
         .unwrap_or_else(|e| panic!("generating code for {}: {e}", proto_path.display()));
 }

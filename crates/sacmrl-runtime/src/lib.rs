@@ -1,4 +1,5 @@
-//! What every sacmrl service process shares: logging set-up, the shutdown signal (SIGTERM and
+//! What every sacmrl service process shares: logging set-up ([`logging`]: the role on every
+//! line, text or JSON), the shutdown signal (SIGTERM and
 //! SIGINT, owned by tokio), the ready file a supervisor waits for, and client channels with the
 //! project's message-size limits.
 //!
@@ -12,7 +13,11 @@
 //! - TLS and bearer tokens of every server and client live in [`security`]: one table of roles
 //!   per RPC, one tower layer in front of every server, one client channel type ([`Channel`]).
 
+pub mod argv;
+pub mod logging;
 pub mod security;
+
+pub use logging::{LOG_FORMAT_ENV, LogArgs, LogFormat, init_tracing, log_format};
 
 use std::net::SocketAddr;
 use std::path::Path;
@@ -21,19 +26,6 @@ use std::time::Duration;
 use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
-
-/// Logs to stderr, filtered by `RUST_LOG` (default `info`), with the role's name in each line.
-pub fn init_tracing(role: &'static str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_target(false)
-        .try_init();
-    tracing::debug!(role, "logging started");
-}
 
 /// Written by a service once it listens.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -50,7 +50,7 @@ use sacmrl_runtime::Shutdown;
 use crate::state::{Shared, SharedSettings, Snapshot, Transport};
 
 /// Command-line arguments of the learner (`sacmrl learner` and `sacmrl-learner`).
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
 pub struct LearnerCli {
     /// Training config (TOML; `base` followed).
     #[arg(long)]
@@ -104,8 +104,23 @@ pub struct LearnerCli {
     #[arg(long, default_value_t = sacmrl_proto::limits::DEFAULT_PUSH_STREAM_TIMEOUT_MS)]
     pub push_stream_timeout_ms: u64,
     /// TLS and tokens: what the server accepts and what its scheduler client presents.
+    /// A supervisor passes them in `SACMRL_*` variables, not as flags.
     #[command(flatten)]
+    #[serde(skip)]
     pub security: sacmrl_runtime::security::SecurityArgs,
+}
+
+impl LearnerCli {
+    /// The arguments of a learner on `config` writing to `out`, every other argument at its
+    /// default.
+    pub fn new(config: PathBuf, out: PathBuf) -> anyhow::Result<Self> {
+        // The defaults are clap's: parse with stand-ins for the two required arguments.
+        let mut cli: Self =
+            sacmrl_runtime::argv::from_argv(&["--config=-".to_owned(), "--out=-".to_owned()])?;
+        cli.config = config;
+        cli.out = out;
+        Ok(cli)
+    }
 }
 
 /// The services the learner's health reports on (besides the whole server, `""`).
@@ -464,4 +479,34 @@ fn spawn_shm_ingest(
 pub fn run_cli(cli: LearnerCli) -> anyhow::Result<()> {
     let shutdown = Shutdown::with_signal_thread()?;
     run(cli, shutdown)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LearnerCli;
+    use sacmrl_runtime::argv::{from_argv, to_argv};
+
+    #[test]
+    fn the_command_line_a_supervisor_builds_parses_back() {
+        let cli = LearnerCli {
+            listen: "127.0.0.1:0".into(),
+            scheduler: "https://127.0.0.1:50051".into(),
+            run_id: "r-1".into(),
+            shm: false,
+            colocated_workers: 3,
+            updates: Some(17),
+            ready_file: Some("out/.learner.ready".into()),
+            metrics_listen: Some("127.0.0.1:0".into()),
+            ..LearnerCli::new("configs/train.toml".into(), "runs/a".into()).unwrap()
+        };
+        let argv = to_argv(&cli).unwrap();
+        assert!(argv.contains(&"--shm=false".to_owned()), "{argv:?}");
+        let back: LearnerCli = from_argv(&argv).unwrap();
+        assert_eq!(
+            serde_json::to_value(&back).unwrap(),
+            serde_json::to_value(&cli).unwrap()
+        );
+        let d = LearnerCli::new("c.toml".into(), "o".into()).unwrap();
+        assert!(d.shm && d.updates.is_none() && d.colocated_workers == 0);
+    }
 }

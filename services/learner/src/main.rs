@@ -7,11 +7,14 @@ use clap::Parser;
 struct Cli {
     #[command(flatten)]
     args: sacmrl_learner_svc::LearnerCli,
+    #[command(flatten)]
+    log: sacmrl_runtime::LogArgs,
 }
 
 fn main() {
-    sacmrl_runtime::init_tracing("learner");
-    if let Err(e) = sacmrl_learner_svc::run_cli(Cli::parse().args) {
+    let cli = Cli::parse();
+    sacmrl_runtime::init_tracing("learner", cli.log.log_format);
+    if let Err(e) = sacmrl_learner_svc::run_cli(cli.args) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

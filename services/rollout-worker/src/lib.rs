@@ -41,7 +41,8 @@ use sacmrl_scheduler::TaskSpec;
 use sacmrl_sim::EnvConfig;
 
 /// How trajectories and policies travel.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum TransportKind {
     /// iceoryx2 shared memory (the learner's host only).
     Shm,
@@ -59,7 +60,8 @@ impl TransportKind {
 }
 
 /// Command-line arguments of a worker (`sacmrl worker` and `sacmrl-rollout-worker`).
-#[derive(Debug, Clone, clap::Args)]
+/// `sacmrl_runtime::argv::to_argv` turns them back into a command line (security aside).
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
 pub struct WorkerCli {
     /// The scheduler's address.
     #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
@@ -91,8 +93,17 @@ pub struct WorkerCli {
     #[arg(long)]
     pub metrics_listen: Option<String>,
     /// TLS (the CA that signed the servers' certificates) and the worker token it presents.
+    /// A supervisor passes them in `SACMRL_*` variables, not as flags.
     #[command(flatten)]
+    #[serde(skip)]
     pub security: sacmrl_runtime::security::SecurityArgs,
+}
+
+impl WorkerCli {
+    /// A worker's arguments with every one at its default.
+    pub fn new() -> anyhow::Result<Self> {
+        sacmrl_runtime::argv::from_argv(&[])
+    }
 }
 
 /// Leases the worker holds and has not reported (abandoned at shutdown).
@@ -692,6 +703,28 @@ pub fn run_cli(cli: WorkerCli) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_command_line_a_supervisor_builds_parses_back() {
+        use sacmrl_runtime::argv::{from_argv, to_argv};
+        let cli = WorkerCli {
+            scheduler: "https://127.0.0.1:1".into(),
+            learner: "https://127.0.0.1:2".into(),
+            transport: TransportKind::Shm,
+            worker_id: Some("w3".into()),
+            n_envs: Some(2),
+            metrics_listen: Some("127.0.0.1:0".into()),
+            ..WorkerCli::new().unwrap()
+        };
+        let argv = to_argv(&cli).unwrap();
+        assert!(argv.contains(&"--transport=shm".to_owned()), "{argv:?}");
+        let back: WorkerCli = from_argv(&argv).unwrap();
+        assert_eq!(back.transport, TransportKind::Shm);
+        assert_eq!(back.worker_id.as_deref(), Some("w3"));
+        assert_eq!(back.n_envs, Some(2));
+        assert_eq!(back.prefetch, cli.prefetch);
+        assert_eq!(back.seed, None);
+    }
 
     /// The transient statuses a restarted or overloaded server answers with are retried;
     /// what a retry cannot change (a bad request, a refused token) is not.

@@ -12,11 +12,14 @@ use clap::Parser;
 struct Cli {
     #[command(flatten)]
     args: sacmrl_rollout_worker::WorkerCli,
+    #[command(flatten)]
+    log: sacmrl_runtime::LogArgs,
 }
 
 fn main() {
-    sacmrl_runtime::init_tracing("worker");
-    if let Err(e) = sacmrl_rollout_worker::run_cli(Cli::parse().args) {
+    let cli = Cli::parse();
+    sacmrl_runtime::init_tracing("worker", cli.log.log_format);
+    if let Err(e) = sacmrl_rollout_worker::run_cli(cli.args) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

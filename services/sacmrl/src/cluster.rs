@@ -37,6 +37,7 @@ use sacmrl_config::TrainConfig;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::control_server::{Control, ControlServer};
 use sacmrl_proto::v1::learner_client::LearnerClient;
+use sacmrl_runtime::argv::to_argv;
 use sacmrl_train::checkpoint;
 
 /// Where a local training listens; `<out>/cluster.json` and the discovery file.
@@ -144,11 +145,8 @@ pub struct ClusterArgs {
 /// The worker processes of a local training.
 struct Workers {
     exe: PathBuf,
-    scheduler: String,
-    learner: String,
-    transport: sacmrl_rollout_worker::TransportKind,
-    n_envs: Option<usize>,
-    metrics_listen: Option<String>,
+    /// Every worker's arguments but its id.
+    template: sacmrl_rollout_worker::WorkerCli,
     log_dir: PathBuf,
     /// The workers' TLS CA and token (or `--insecure`).
     security: sacmrl_runtime::security::SecurityArgs,
@@ -176,12 +174,17 @@ fn wait_or_kill(child: &mut Child, timeout: Duration) {
 }
 
 /// Gives a child process `security` through environment variables (file paths, never token
-/// values) and removes token values the supervisor's own environment may hold.
+/// values), removes token values the supervisor's own environment may hold, and passes on the
+/// supervisor's log format.
 fn with_security(cmd: &mut Command, security: &sacmrl_runtime::security::SecurityArgs) {
     for k in sacmrl_runtime::security::SecurityArgs::ENV {
         cmd.env_remove(k);
     }
     cmd.envs(security.to_env());
+    cmd.env(
+        sacmrl_runtime::LOG_FORMAT_ENV,
+        sacmrl_runtime::log_format().label(),
+    );
 }
 
 fn log_file(dir: &Path, name: &str) -> Result<std::fs::File> {
@@ -197,18 +200,12 @@ impl Workers {
     fn spawn_one(&mut self) -> Result<()> {
         let id = format!("w{}", self.next_index);
         self.next_index += 1;
+        let cli = sacmrl_rollout_worker::WorkerCli {
+            worker_id: Some(id.clone()),
+            ..self.template.clone()
+        };
         let mut cmd = Command::new(&self.exe);
-        cmd.arg("worker")
-            .args(["--scheduler", &self.scheduler])
-            .args(["--learner", &self.learner])
-            .args(["--transport", self.transport.label()])
-            .args(["--worker-id", &id]);
-        if let Some(n) = self.n_envs {
-            cmd.args(["--n-envs", &n.to_string()]);
-        }
-        if let Some(m) = &self.metrics_listen {
-            cmd.args(["--metrics-listen", m]);
-        }
+        cmd.arg("worker").args(to_argv(&cli)?);
         with_security(&mut cmd, &self.security);
         let log = log_file(&self.log_dir, &format!("worker-{id}"))?;
         let child = cmd
@@ -340,10 +337,12 @@ struct Service {
     child: Child,
 }
 
+/// Starts `sacmrl <name> <argv>` (whose arguments name `ready` as the ready file) and waits
+/// for its ready file.
 fn start_service(
     exe: &Path,
     name: &'static str,
-    args: &[String],
+    argv: Vec<String>,
     security: &sacmrl_runtime::security::SecurityArgs,
     ready: &Path,
     log_dir: &Path,
@@ -354,9 +353,7 @@ fn start_service(
     with_security(&mut cmd, security);
     let mut child = cmd
         .arg(name)
-        .args(args)
-        .arg("--ready-file")
-        .arg(ready)
+        .args(argv)
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
@@ -429,64 +426,47 @@ pub fn run_cluster(
         sacmrl_proto::net::unix_ms(),
         std::process::id()
     );
-    let cfg = resolved.display().to_string();
     let security = RunSecurity::prepare(out, args)?;
-    let metrics_flag = |flag: &Option<String>| -> Vec<String> {
-        flag.iter()
-            .flat_map(|m| ["--metrics-listen".to_string(), m.clone()])
-            .collect()
+    let scheduler_ready_file = out.join(".scheduler.ready");
+    let scheduler_cli = sacmrl_scheduler_svc::SchedulerCli {
+        listen: args.scheduler_listen.clone(),
+        state_file: out.join(checkpoint::SCHEDULER_STATE_FILE),
+        run_id: run_id.clone(),
+        lease_ms: args.lease_ms,
+        ready_file: Some(scheduler_ready_file.clone()),
+        metrics_listen: args.scheduler_metrics_listen.clone(),
+        ..sacmrl_scheduler_svc::SchedulerCli::new(resolved.clone())?
     };
     let (mut scheduler, scheduler_ready) = start_service(
         &exe,
         "scheduler",
-        &[
-            "--config".into(),
-            cfg.clone(),
-            "--listen".into(),
-            args.scheduler_listen.clone(),
-            "--state-file".into(),
-            out.join(checkpoint::SCHEDULER_STATE_FILE)
-                .display()
-                .to_string(),
-            "--run-id".into(),
-            run_id.clone(),
-            "--lease-ms".into(),
-            args.lease_ms.to_string(),
-        ]
-        .into_iter()
-        .chain(metrics_flag(&args.scheduler_metrics_listen))
-        .collect::<Vec<_>>(),
+        to_argv(&scheduler_cli)?,
         &security.servers,
-        &out.join(".scheduler.ready"),
+        &scheduler_ready_file,
         &log_dir,
     )?;
     let scheduler_addr = scheduler_ready.addr.clone();
-    let learner_started = start_service(
-        &exe,
-        "learner",
-        &[
-            "--config".into(),
-            cfg.clone(),
-            "--out".into(),
-            out.display().to_string(),
-            "--listen".into(),
-            args.learner_listen.clone(),
-            "--scheduler".into(),
-            scheduler_addr.clone(),
-            "--run-id".into(),
-            run_id.clone(),
-            "--shm".into(),
-            (args.transport == sacmrl_rollout_worker::TransportKind::Shm).to_string(),
-            "--colocated-workers".into(),
-            n_workers.to_string(),
-        ]
-        .into_iter()
-        .chain(metrics_flag(&args.learner_metrics_listen))
-        .collect::<Vec<_>>(),
-        &security.servers,
-        &out.join(".learner.ready"),
-        &log_dir,
-    );
+    let learner_ready_file = out.join(".learner.ready");
+    let learner_cli = sacmrl_learner_svc::LearnerCli {
+        listen: args.learner_listen.clone(),
+        scheduler: scheduler_addr.clone(),
+        run_id: run_id.clone(),
+        shm: args.transport == sacmrl_rollout_worker::TransportKind::Shm,
+        colocated_workers: n_workers,
+        ready_file: Some(learner_ready_file.clone()),
+        metrics_listen: args.learner_metrics_listen.clone(),
+        ..sacmrl_learner_svc::LearnerCli::new(resolved.clone(), out.to_path_buf())?
+    };
+    let learner_started = to_argv(&learner_cli).and_then(|argv| {
+        start_service(
+            &exe,
+            "learner",
+            argv,
+            &security.servers,
+            &learner_ready_file,
+            &log_dir,
+        )
+    });
     let (mut learner, learner_ready) = match learner_started {
         Ok(x) => x,
         Err(e) => {
@@ -503,11 +483,14 @@ pub fn run_cluster(
         .build()?;
     let workers = Arc::new(Mutex::new(Workers {
         exe: exe.clone(),
-        scheduler: scheduler_addr.clone(),
-        learner: learner_addr.clone(),
-        transport: args.transport,
-        n_envs: args.n_envs,
-        metrics_listen: args.worker_metrics_listen.clone(),
+        template: sacmrl_rollout_worker::WorkerCli {
+            scheduler: scheduler_addr.clone(),
+            learner: learner_addr.clone(),
+            transport: args.transport,
+            n_envs: args.n_envs,
+            metrics_listen: args.worker_metrics_listen.clone(),
+            ..sacmrl_rollout_worker::WorkerCli::new()?
+        },
         log_dir: log_dir.clone(),
         security: security.workers.clone(),
         next_index: 0,
@@ -743,30 +726,13 @@ fn cli_security(
     }
 }
 
-/// The status JSON of `sacmrl status --json`.
+/// The status JSON of `sacmrl status --json`: the learner's `v1::TrainingStatus` as it is (its
+/// proto field names, serde-derived on the generated type) and the address that answered.
 #[derive(Debug, Serialize)]
-struct StatusJson {
-    run_id: String,
-    learner: String,
-    policy_version: u64,
-    updates: u64,
-    updates_total: u64,
-    finished: bool,
-    vessel_steps: u64,
-    vessel_steps_per_sec: f64,
-    episodes: u64,
-    workers: u32,
-    worker_ids: Vec<String>,
-    collision_rate: f64,
-    success_rate: f64,
-    mean_return: f64,
-    cvar: f64,
-    ingest_queue_depth: u32,
-    meta_rollouts_ingested: u64,
-    meta_rollouts_by_shm: u64,
-    meta_rollouts_by_grpc: u64,
-    stale_dropped: u64,
-    rejected: std::collections::BTreeMap<String, u64>,
+struct StatusJson<'a> {
+    learner: &'a str,
+    #[serde(flatten)]
+    status: &'a v1::TrainingStatus,
 }
 
 pub fn run_status(args: StatusArgs) -> Result<()> {
@@ -800,31 +766,8 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
         })?;
     if args.json {
         let j = StatusJson {
-            run_id: st.run_id.clone(),
-            learner: addr,
-            policy_version: st.policy_version,
-            updates: st.updates,
-            updates_total: st.updates_total,
-            finished: st.finished,
-            vessel_steps: st.vessel_steps,
-            vessel_steps_per_sec: st.vessel_steps_per_sec,
-            episodes: st.episodes,
-            workers: st.workers,
-            worker_ids: st.worker_list.iter().map(|w| w.worker_id.clone()).collect(),
-            collision_rate: st.collision_rate,
-            success_rate: st.success_rate,
-            mean_return: st.mean_return,
-            cvar: st.cvar,
-            ingest_queue_depth: st.ingest_queue_depth,
-            meta_rollouts_ingested: st.meta_rollouts_ingested,
-            meta_rollouts_by_shm: st.meta_rollouts_by_shm,
-            meta_rollouts_by_grpc: st.meta_rollouts_by_grpc,
-            stale_dropped: st.stale_dropped,
-            rejected: st
-                .rejected
-                .iter()
-                .map(|r| (r.reason.clone(), r.count))
-                .collect(),
+            learner: &addr,
+            status: &st,
         };
         println!("{}", serde_json::to_string(&j)?);
     } else {

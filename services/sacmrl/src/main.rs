@@ -31,6 +31,8 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    log: sacmrl_runtime::LogArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -72,15 +74,31 @@ enum Command {
     Worker(sacmrl_rollout_worker::WorkerCli),
 }
 
+impl Command {
+    /// The name each log line of this process starts with (or carries as `role` in JSON).
+    fn role(&self) -> &'static str {
+        match self {
+            Self::Simulate(_) => "simulate",
+            Self::Scenario(_) => "scenario",
+            Self::Train(_) => "train",
+            Self::Finetune(_) => "finetune",
+            Self::Eval(_) => "eval",
+            Self::Experiment(_) => "experiment",
+            Self::Bench(_) => "bench",
+            Self::Export(_) => "export",
+            Self::Status(_) => "status",
+            Self::Scale(_) => "scale",
+            Self::Secrets(_) => "secrets",
+            Self::Scheduler(_) => "scheduler",
+            Self::Learner(_) => "learner",
+            Self::Worker(_) => "worker",
+        }
+    }
+}
+
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
     let cli = Cli::parse();
+    sacmrl_runtime::init_tracing(cli.command.role(), cli.log.log_format);
     let result = match cli.command {
         Command::Simulate(args) => simulate::run(args),
         Command::Scenario(cmd) => scenario_cmd::run(cmd),

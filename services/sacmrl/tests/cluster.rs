@@ -50,14 +50,23 @@ fn shm_and_grpc_workers_both_deliver_and_the_policy_version_advances() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     for key in [
+        "learner",
         "policy_version",
         "vessel_steps",
         "workers",
+        "worker_list",
         "collision_rate",
+        "rejected",
     ] {
         assert!(j.get(key).is_some(), "status --json lacks {key}: {j}");
     }
     assert!(j["policy_version"].as_u64().unwrap() >= 3);
+    assert_eq!(j["learner"], laddr.as_str());
+    assert_eq!(
+        j["worker_list"].as_array().map(|w| w.len() as u64),
+        j["workers"].as_u64(),
+        "{j}"
+    );
 }
 
 #[test]

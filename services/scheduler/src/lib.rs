@@ -680,7 +680,7 @@ pub fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
 }
 
 /// Command-line arguments of the scheduler (`sacmrl scheduler` and `sacmrl-scheduler`).
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, clap::Args, serde::Serialize)]
 pub struct SchedulerCli {
     /// Training config (TOML; `base` followed).
     #[arg(long)]
@@ -713,8 +713,20 @@ pub struct SchedulerCli {
     /// Most leases one worker id holds at once (more: RESOURCE_EXHAUSTED).
     #[arg(long, default_value_t = limits::DEFAULT_MAX_LEASES_PER_WORKER)]
     pub max_leases_per_worker: usize,
+    /// TLS and tokens; a supervisor passes them in `SACMRL_*` variables, not as flags.
     #[command(flatten)]
+    #[serde(skip)]
     pub security: sacmrl_runtime::security::SecurityArgs,
+}
+
+impl SchedulerCli {
+    /// The arguments of a scheduler on `config` with every other argument at its default.
+    pub fn new(config: PathBuf) -> anyhow::Result<Self> {
+        // The defaults are clap's: parse with a stand-in for the one required argument.
+        let mut cli: Self = sacmrl_runtime::argv::from_argv(&["--config=-".to_owned()])?;
+        cli.config = config;
+        Ok(cli)
+    }
 }
 
 /// Runs the scheduler process until SIGTERM/SIGINT.
@@ -745,4 +757,34 @@ pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
         shutdown.on_signals()?;
         serve(args, shutdown, |_| {}).await
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SchedulerCli;
+    use sacmrl_runtime::argv::{from_argv, to_argv};
+
+    #[test]
+    fn the_command_line_a_supervisor_builds_parses_back() {
+        let cli = SchedulerCli {
+            listen: "0.0.0.0:0".into(),
+            state_file: "run dir/scheduler-state.json".into(),
+            run_id: "r-1".into(),
+            lease_ms: 1234,
+            ready_file: Some("run dir/.scheduler.ready".into()),
+            metrics_listen: Some("off".into()),
+            max_leases: 9,
+            ..SchedulerCli::new("configs/train.toml".into()).unwrap()
+        };
+        let back: SchedulerCli = from_argv(&to_argv(&cli).unwrap()).unwrap();
+        assert_eq!(
+            serde_json::to_value(&back).unwrap(),
+            serde_json::to_value(&cli).unwrap()
+        );
+        // `new` leaves clap's defaults.
+        let d = SchedulerCli::new("x.toml".into()).unwrap();
+        assert_eq!(d.lease_ms, 60_000);
+        assert_eq!(d.config, std::path::PathBuf::from("x.toml"));
+        assert!(d.ready_file.is_none());
+    }
 }

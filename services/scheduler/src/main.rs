@@ -11,11 +11,14 @@ use clap::Parser;
 struct Cli {
     #[command(flatten)]
     args: sacmrl_scheduler_svc::SchedulerCli,
+    #[command(flatten)]
+    log: sacmrl_runtime::LogArgs,
 }
 
 fn main() {
-    sacmrl_runtime::init_tracing("scheduler");
-    if let Err(e) = sacmrl_scheduler_svc::run_cli(Cli::parse().args) {
+    let cli = Cli::parse();
+    sacmrl_runtime::init_tracing("scheduler", cli.log.log_format);
+    if let Err(e) = sacmrl_scheduler_svc::run_cli(cli.args) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

@@ -467,6 +467,10 @@ impl Plan {
             let status = Command::new(&self.exe)
                 .args(&args)
                 .env("OMP_NUM_THREADS", self.torch_threads.to_string())
+                .env(
+                    sacmrl_runtime::LOG_FORMAT_ENV,
+                    sacmrl_runtime::log_format().label(),
+                )
                 .stdin(Stdio::null())
                 .stdout(log.try_clone()?)
                 .stderr(log)
