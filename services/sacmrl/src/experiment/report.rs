@@ -556,6 +556,81 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
         .iter()
         .map(|a| gather(out, a, seeds, settings))
         .collect();
+    let drawn = draw_figures(out, formats, &area, settings, &data)?;
+
+    let mut md = String::new();
+    md.push_str("# The paper's experiments (§4.2), reproduced\n\n");
+    md.push_str(&format!(
+        "Written by `sacmrl experiment paper` from `{}`: {} arm(s) × {seeds} seed(s); training \
+         {}, fine-tuning {} updates, {} maps per evaluation (map seed {}). Rerun the command on \
+         this directory to resume it or to rewrite this report (`--report-only`).\n\n",
+        shown_as.display(),
+        data.len(),
+        settings
+            .train_updates
+            .map_or("at the presets' budget".to_string(), |u| format!(
+                "{u} updates"
+            )),
+        settings.finetune_updates,
+        settings.maps,
+        super::EVAL_SEED,
+    ));
+    md.push_str(
+        "Our reward is not the paper's (its scale and terms differ: docs/training.md), so the \
+         tables compare orderings and ratios to SACMRL, not values.\n\n",
+    );
+    md.push_str("## Completeness\n\n| arm | seeds with every stage done |\n|---|---|\n");
+    for a in &data {
+        md.push_str(&format!(
+            "| {} | {} of {seeds} |\n",
+            a.label, a.complete_seeds
+        ));
+    }
+    md.push_str(&claims_markdown(&data));
+    md.push_str(&format!(
+        "\n## Table 2: meta-training in {area} (last {} episodes)\n\n",
+        settings.table2_episodes
+    ));
+    md.push_str(&table_markdown(&data, |a| (a.table2, a.paper_table2)));
+    md.push_str(&format!(
+        "\n## Table 3: meta-testing in Water Area B (last {} episodes)\n\n",
+        settings.table3_episodes
+    ));
+    md.push_str(&table_markdown(&data, |a| (a.table3, a.paper_table3)));
+    md.push_str(
+        "\nMean and std: per seed, over the updates in the window (each update's value is the \
+         mean over its batch's episodes, so the std is smaller than one over single episodes), \
+         then averaged over seeds; the seed spread is the std of the seed means.\n",
+    );
+    md.push_str(&evaluations_markdown(&data));
+    md.push_str(&figures_markdown(formats, &drawn));
+    files::write_atomic(&out.join("report.md"), md.as_bytes())?;
+    files::write_atomic(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&data)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
+/// Which figures [`draw_figures`] wrote (a figure without data is not drawn).
+struct Drawn {
+    fig4: bool,
+    fig5: bool,
+    fig6: bool,
+    /// Per arm with a diagram: its label, preset and the format linked.
+    fig7: Vec<(String, String, &'static str)>,
+    fig8: bool,
+}
+
+/// Figs. 4, 5, 6 and 8 drawn from `data`, and Fig. 7 copied from each arm's first high-risk
+/// map, into `out/figures/`.
+fn draw_figures(
+    out: &Path,
+    formats: FigureFormats,
+    area: &str,
+    settings: &BudgetSettings,
+    data: &[ArmData],
+) -> Result<Drawn> {
     let figures = out.join("figures");
     files::create_dir(&figures)?;
     let fig4 = curves_figure(
@@ -563,7 +638,7 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
         "fig4-meta-training",
         formats,
         &format!("Meta-training in {}", area.trim_matches('`')),
-        &data,
+        data,
         |a| &a.train_curves,
     )?;
     let fig5 = curves_figure(
@@ -571,7 +646,7 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
         "fig5-meta-testing",
         formats,
         "Meta-testing in Water Area B",
-        &data,
+        data,
         |a| &a.finetune_curves,
     )?;
     let fig6_chart = sacmrl_render::BarChart {
@@ -621,7 +696,7 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
     let fig8 = !ablation.is_empty()
         && bar_figure(&figures, "fig8-ablation-collisions", formats, &fig8_chart)?;
     let mut fig7 = Vec::new();
-    for a in &data {
+    for a in data {
         let src = pipeline_dir(out, &a.preset, 1).join(Stage::EvalHighRisk.dir());
         // Link the first format there is: a carried pipeline keeps only its SVG diagrams.
         let mut linked = None;
@@ -634,40 +709,25 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
             }
         }
         if let Some(ext) = linked {
-            fig7.push((a, ext));
+            fig7.push((a.label.clone(), a.preset.clone(), ext));
         }
     }
+    Ok(Drawn {
+        fig4,
+        fig5,
+        fig6,
+        fig7,
+        fig8,
+    })
+}
 
-    let mut md = String::new();
-    md.push_str("# The paper's experiments (§4.2), reproduced\n\n");
-    md.push_str(&format!(
-        "Written by `sacmrl experiment paper` from `{}`: {} arm(s) × {seeds} seed(s); training \
-         {}, fine-tuning {} updates, {} maps per evaluation (map seed {}). Rerun the command on \
-         this directory to resume it or to rewrite this report (`--report-only`).\n\n",
-        shown_as.display(),
-        data.len(),
-        settings
-            .train_updates
-            .map_or("at the presets' budget".to_string(), |u| format!(
-                "{u} updates"
-            )),
-        settings.finetune_updates,
-        settings.maps,
-        super::EVAL_SEED,
-    ));
-    md.push_str(
-        "Our reward is not the paper's (its scale and terms differ: docs/training.md), so the \
-         tables compare orderings and ratios to SACMRL, not values.\n\n",
-    );
-    md.push_str("## Completeness\n\n| arm | seeds with every stage done |\n|---|---|\n");
-    for a in &data {
-        md.push_str(&format!(
-            "| {} | {} of {seeds} |\n",
-            a.label, a.complete_seeds
-        ));
-    }
-
-    let by_label = |preset: &str| data.iter().find(|a| a.preset == preset);
+/// "The paper's claims": each claim of §4.2 with its verdict over `data`.
+fn claims_markdown(data: &[ArmData]) -> String {
+    let mut md = String::from("\n## The paper's claims\n\n| claim | verdict |\n|---|---|\n");
+    let Some(s) = data.iter().find(|a| a.preset == "sacmrl") else {
+        md.push_str("| (SACMRL is not among the arms: no claim can be checked) | – |\n");
+        return md;
+    };
     let only = |presets: &[&str]| -> Vec<&ArmData> {
         data.iter()
             .filter(|a| presets.contains(&a.preset.as_str()))
@@ -678,105 +738,84 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
             .filter(|a| !exclude.contains(&a.preset.as_str()))
             .collect()
     };
-    md.push_str("\n## The paper's claims\n\n| claim | verdict |\n|---|---|\n");
-    if let Some(s) = by_label("sacmrl") {
-        let baselines = others(&["sacmrl", "sacmrl-ts"]);
-        let claims: Vec<(String, String)> = vec![
-            (
-                "Table 2: SACMRL has the highest mean cumulative reward in meta-training".into(),
-                best_claim(s, &baselines, |a| table_estimate(a.table2), false),
+    let baselines = others(&["sacmrl", "sacmrl-ts"]);
+    let claims: Vec<(&str, String)> = vec![
+        (
+            "Table 2: SACMRL has the highest mean cumulative reward in meta-training",
+            best_claim(s, &baselines, |a| table_estimate(a.table2), false),
+        ),
+        (
+            "Table 3: SACMRL has the highest mean cumulative reward in meta-testing (B)",
+            best_claim(s, &baselines, |a| table_estimate(a.table3), false),
+        ),
+        (
+            "Table 3: SACMRL's reward varies less than MSCCADRL's and MA2CL's in meta-testing",
+            best_claim(
+                s,
+                &only(&["msccadrl", "ma2cl"]),
+                |a| {
+                    a.table3.map(|r| Estimate {
+                        mean: r.std_within,
+                        ci95: None,
+                        n: r.seeds,
+                    })
+                },
+                true,
             ),
-            (
-                "Table 3: SACMRL has the highest mean cumulative reward in meta-testing (B)".into(),
-                best_claim(s, &baselines, |a| table_estimate(a.table3), false),
+        ),
+        (
+            "Fig. 6: SACMRL has the fewest collisions on the high-risk maps (sampled)",
+            best_claim(s, &baselines, |a| a.collisions(Stage::EvalHighRisk), true),
+        ),
+        (
+            "Fig. 6, greedy actions: SACMRL has the fewest collisions on the high-risk maps",
+            best_claim(
+                s,
+                &baselines,
+                |a| a.collisions(Stage::EvalHighRiskGreedy),
+                true,
             ),
-            (
-                "Table 3: SACMRL's reward varies less than MSCCADRL's and MA2CL's in meta-testing"
-                    .into(),
-                best_claim(
-                    s,
-                    &only(&["msccadrl", "ma2cl"]),
-                    |a| {
-                        a.table3.map(|r| Estimate {
-                            mean: r.std_within,
-                            ci95: None,
-                            n: r.seeds,
-                        })
-                    },
-                    true,
-                ),
+        ),
+        (
+            "Fig. 8a: SACMRL has fewer collisions than SACMRL/TS in A after meta-training",
+            best_claim(
+                s,
+                &only(&["sacmrl-ts"]),
+                |a| a.collisions(Stage::EvalA),
+                true,
             ),
-            (
-                "Fig. 6: SACMRL has the fewest collisions on the high-risk maps (sampled)".into(),
-                best_claim(s, &baselines, |a| a.collisions(Stage::EvalHighRisk), true),
+        ),
+        (
+            "Fig. 8b: SACMRL has fewer collisions than SACMRL/TS in B after meta-testing",
+            best_claim(
+                s,
+                &only(&["sacmrl-ts"]),
+                |a| a.collisions(Stage::EvalB),
+                true,
             ),
-            (
-                "Fig. 6, greedy actions: SACMRL has the fewest collisions on the high-risk maps"
-                    .into(),
-                best_claim(
-                    s,
-                    &baselines,
-                    |a| a.collisions(Stage::EvalHighRiskGreedy),
-                    true,
-                ),
+        ),
+        (
+            "SACMRL has the fewest collisions of all arms in B after fine-tuning",
+            best_claim(
+                s,
+                &others(&["sacmrl"]),
+                |a| a.collisions(Stage::EvalB),
+                true,
             ),
-            (
-                "Fig. 8a: SACMRL has fewer collisions than SACMRL/TS in A after meta-training"
-                    .into(),
-                best_claim(
-                    s,
-                    &only(&["sacmrl-ts"]),
-                    |a| a.collisions(Stage::EvalA),
-                    true,
-                ),
-            ),
-            (
-                "Fig. 8b: SACMRL has fewer collisions than SACMRL/TS in B after meta-testing"
-                    .into(),
-                best_claim(
-                    s,
-                    &only(&["sacmrl-ts"]),
-                    |a| a.collisions(Stage::EvalB),
-                    true,
-                ),
-            ),
-            (
-                "SACMRL has the fewest collisions of all arms in B after fine-tuning".into(),
-                best_claim(
-                    s,
-                    &others(&["sacmrl"]),
-                    |a| a.collisions(Stage::EvalB),
-                    true,
-                ),
-            ),
-        ];
-        for (claim, verdict) in claims {
-            md.push_str(&format!("| {claim} | {verdict} |\n"));
-        }
-    } else {
-        md.push_str("| (SACMRL is not among the arms: no claim can be checked) | – |\n");
+        ),
+    ];
+    for (claim, verdict) in claims {
+        md.push_str(&format!("| {claim} | {verdict} |\n"));
     }
+    md
+}
 
-    md.push_str(&format!(
-        "\n## Table 2: meta-training in {area} (last {} episodes)\n\n",
-        settings.table2_episodes
-    ));
-    md.push_str(&table_markdown(&data, |a| (a.table2, a.paper_table2)));
-    md.push_str(&format!(
-        "\n## Table 3: meta-testing in Water Area B (last {} episodes)\n\n",
-        settings.table3_episodes
-    ));
-    md.push_str(&table_markdown(&data, |a| (a.table3, a.paper_table3)));
-    md.push_str(
-        "\nMean and std: per seed, over the updates in the window (each update's value is the \
-         mean over its batch's episodes, so the std is smaller than one over single episodes), \
-         then averaged over seeds; the seed spread is the std of the seed means.\n",
-    );
-
-    md.push_str(
+/// The evaluation table: success and collisions of every arm at every evaluation stage.
+fn evaluations_markdown(data: &[ArmData]) -> String {
+    let mut md = String::from(
         "\n## Evaluations (mean over seeds [95% interval])\n\n| arm | high-risk success | high-risk collisions | high-risk greedy success | greedy collisions | A success | A collisions | B before fine-tuning: success | collisions | B after: success | collisions |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    for a in &data {
+    for a in data {
         md.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             a.label,
@@ -795,8 +834,12 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
     md.push_str(
         "\nCollisions: of policy vessels with other vessels and with land, summed over the maps.\n",
     );
+    md
+}
 
-    md.push_str("\n## Figures\n\n");
+/// The "Figures" section: each drawn figure linked in the first format, the others named.
+fn figures_markdown(formats: FigureFormats, drawn: &Drawn) -> String {
+    let mut md = String::from("\n## Figures\n\n");
     let first = formats.extensions()[0];
     let figure = |md: &mut String, shown: bool, stem: &str, caption: &str| {
         if shown {
@@ -813,40 +856,34 @@ pub fn write_report(spec: &ReportSpec, arms: &[Arm]) -> Result<()> {
     };
     figure(
         &mut md,
-        fig4,
+        drawn.fig4,
         "fig4-meta-training",
         "Fig. 4: reward during meta-training, mean over seeds ± 1 std",
     );
     figure(
         &mut md,
-        fig5,
+        drawn.fig5,
         "fig5-meta-testing",
         "Fig. 5: reward during meta-testing in B, mean over seeds ± 1 std",
     );
     figure(
         &mut md,
-        fig6,
+        drawn.fig6,
         "fig6-high-risk-collisions",
         "Fig. 6: collisions on the high-risk maps, mean over seeds with 95% intervals",
     );
-    for (a, ext) in &fig7 {
+    for (label, preset, ext) in &drawn.fig7 {
         md.push_str(&format!(
-            "![Fig. 7, {0}](figures/fig7-{1}.{ext})\n\nFig. 7, {0}: the first high-risk map, seed 1, sampled actions.\n\n",
-            a.label, a.preset
+            "![Fig. 7, {label}](figures/fig7-{preset}.{ext})\n\nFig. 7, {label}: the first high-risk map, seed 1, sampled actions.\n\n"
         ));
     }
     figure(
         &mut md,
-        fig8,
+        drawn.fig8,
         "fig8-ablation-collisions",
         "Fig. 8: SACMRL against SACMRL/TS, collisions in A after meta-training and in B after meta-testing",
     );
-    files::write_atomic(&out.join("report.md"), md.as_bytes())?;
-    files::write_atomic(
-        &out.join("summary.json"),
-        serde_json::to_string_pretty(&data)?.as_bytes(),
-    )?;
-    Ok(())
+    md
 }
 
 #[cfg(test)]
