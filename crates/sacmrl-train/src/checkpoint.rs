@@ -4,7 +4,7 @@
 //! ```text
 //! <out>/
 //!   config.resolved.toml     the config as run
-//!   training.csv             one row per update (`driver::CSV_HEADER`); on resume cut back to
+//!   training.csv             one row per update (`driver::csv_header`); on resume cut back to
 //!                            the checkpoint's update count, so rows and weights agree
 //!   training.png, .svg       mean meta-rollout return per update (at every checkpoint and at
 //!   collision_rate.png, .svg the end), collision and success rate

@@ -106,10 +106,11 @@ pub fn family_progress(
         .collect()
 }
 
-/// `training.csv`'s header for a generator: [`CSV_HEADER`], then for a multi-family generator
-/// `episodes_F,collision_rate_F,success_rate_F` per family F (hyphens as underscores).
+/// `training.csv`'s header for a generator: the [`csv_base_columns`], then for a multi-family
+/// generator `episodes_F,collision_rate_F,success_rate_F` per family F (hyphens as
+/// underscores).
 pub fn csv_header(generator: &dyn ScenarioGenerator) -> String {
-    let mut header = CSV_HEADER.trim_end().to_string();
+    let mut header = csv_base_columns().collect::<Vec<_>>().join(",");
     let families = generator.families();
     if families.len() > 1 {
         for f in families {
@@ -224,56 +225,73 @@ fn progress_of<'a>(rollouts: impl IntoIterator<Item = &'a MetaRollout>) -> (u64,
     )
 }
 
-/// The header of `training.csv`.
-pub const CSV_HEADER: &str = "update,policy_version,episodes,agent_steps,vessel_steps,mean_return,collision_rate,success_rate,alpha,quantile,cvar,policy_loss,value_loss,entropy,approx_kl,clip_fraction,sgmra_loss,gate_loss,grad_norm,vessel_steps_per_sec,stale_dropped,cem_round,policy_lag_mean,is_weight_mean,is_weight_truncated_share,update_seconds\n";
+/// The columns of `training.csv` before the per-family ones: each name beside the value it
+/// writes, so header and rows cannot drift apart.
+type Column = (&'static str, fn(&Progress) -> String);
 
-/// One row of `training.csv`.
+const COLUMNS: &[Column] = &[
+    ("update", |p| p.update.to_string()),
+    ("policy_version", |p| p.policy_version.to_string()),
+    ("episodes", |p| p.episodes.to_string()),
+    ("agent_steps", |p| p.agent_steps.to_string()),
+    ("vessel_steps", |p| p.vessel_steps.to_string()),
+    ("mean_return", |p| format!("{:.5}", p.mean_return)),
+    ("collision_rate", |p| format!("{:.5}", p.collision_rate)),
+    ("success_rate", |p| format!("{:.5}", p.success_rate)),
+    ("alpha", |p| format!("{:.4}", p.stats.alpha)),
+    ("quantile", |p| format!("{:.5}", p.stats.quantile)),
+    ("cvar", |p| format!("{:.5}", p.stats.cvar)),
+    ("policy_loss", |p| format!("{:.6}", p.stats.policy_loss)),
+    ("value_loss", |p| format!("{:.6}", p.stats.value_loss)),
+    ("entropy", |p| format!("{:.6}", p.stats.entropy)),
+    ("approx_kl", |p| format!("{:.6}", p.stats.approx_kl)),
+    ("clip_fraction", |p| format!("{:.5}", p.stats.clip_fraction)),
+    ("sgmra_loss", |p| format!("{:.6}", p.stats.sgmra_loss)),
+    ("gate_loss", |p| format!("{:.6}", p.stats.gate_loss)),
+    ("grad_norm", |p| format!("{:.5}", p.stats.grad_norm)),
+    ("vessel_steps_per_sec", |p| {
+        format!("{:.1}", p.vessel_steps_per_sec)
+    }),
+    ("stale_dropped", |p| p.stale_dropped.to_string()),
+    ("cem_round", |p| p.cem_round.to_string()),
+    ("policy_lag_mean", |p| {
+        format!("{:.3}", p.stats.policy_lag_mean)
+    }),
+    ("is_weight_mean", |p| {
+        format!("{:.4}", p.stats.is_weight_mean)
+    }),
+    ("is_weight_truncated_share", |p| {
+        format!("{:.4}", p.stats.is_weight_truncated_share)
+    }),
+    ("update_seconds", |p| {
+        format!("{:.4}", p.stats.seconds.total)
+    }),
+];
+
+/// The names of `training.csv`'s columns before the per-family ones, in order.
+pub fn csv_base_columns() -> impl Iterator<Item = &'static str> {
+    COLUMNS.iter().map(|(name, _)| *name)
+}
+
+/// One row of `training.csv`: the [`csv_base_columns`], then per family of `p.families` its
+/// episodes, collision rate and success rate (rates empty without episodes).
 pub fn csv_row(p: &Progress) -> String {
-    let s = &p.stats;
-    let mut row = format!(
-        "{},{},{},{},{},{:.5},{:.5},{:.5},{:.4},{:.5},{:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.6},{:.6},{:.5},{:.1},{},{},{:.3},{:.4},{:.4},{:.4}",
-        p.update,
-        p.policy_version,
-        p.episodes,
-        p.agent_steps,
-        p.vessel_steps,
-        p.mean_return,
-        p.collision_rate,
-        p.success_rate,
-        s.alpha,
-        s.quantile,
-        s.cvar,
-        s.policy_loss,
-        s.value_loss,
-        s.entropy,
-        s.approx_kl,
-        s.clip_fraction,
-        s.sgmra_loss,
-        s.gate_loss,
-        s.grad_norm,
-        p.vessel_steps_per_sec,
-        p.stale_dropped,
-        p.cem_round,
-        s.policy_lag_mean,
-        s.is_weight_mean,
-        s.is_weight_truncated_share,
-        s.seconds.total
-    );
+    let mut fields: Vec<String> = COLUMNS.iter().map(|(_, value)| value(p)).collect();
+    let rate = |r: f64| {
+        if r.is_finite() {
+            format!("{r:.5}")
+        } else {
+            String::new()
+        }
+    };
     for f in &p.families {
-        let rate = |r: f64| {
-            if r.is_finite() {
-                format!("{r:.5}")
-            } else {
-                String::new()
-            }
-        };
-        row.push_str(&format!(
-            ",{},{},{}",
-            f.episodes,
+        fields.extend([
+            f.episodes.to_string(),
             rate(f.collision_rate),
-            rate(f.success_rate)
-        ));
+            rate(f.success_rate),
+        ]);
     }
+    let mut row = fields.join(",");
     row.push('\n');
     row
 }
@@ -702,6 +720,40 @@ fn save(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The header `training.csv` has always had: the file format that readers (the report,
+    /// the figures, users' scripts) rely on.
+    const CSV_HEADER: &str = "update,policy_version,episodes,agent_steps,vessel_steps,mean_return,collision_rate,success_rate,alpha,quantile,cvar,policy_loss,value_loss,entropy,approx_kl,clip_fraction,sgmra_loss,gate_loss,grad_norm,vessel_steps_per_sec,stale_dropped,cem_round,policy_lag_mean,is_weight_mean,is_weight_truncated_share,update_seconds\n";
+
+    #[test]
+    fn the_columns_and_their_formats_are_the_files_format() {
+        let p = Progress {
+            update: 7,
+            policy_version: 8,
+            episodes: 96,
+            agent_steps: 1000,
+            vessel_steps: 3000,
+            mean_return: -1.234567,
+            collision_rate: 0.25,
+            success_rate: 0.5,
+            vessel_steps_per_sec: 12345.678,
+            stale_dropped: 2,
+            cem_round: 3,
+            stats: UpdateStats {
+                alpha: 0.123456,
+                entropy: 1.5,
+                grad_norm: 0.75,
+                ..UpdateStats::default()
+            },
+            ..Progress::default()
+        };
+        assert_eq!(
+            csv_row(&p),
+            "7,8,96,1000,3000,-1.23457,0.25000,0.50000,0.1235,0.00000,0.00000,0.000000,0.000000,\
+             1.500000,0.000000,0.00000,0.000000,0.000000,0.75000,12345.7,2,3,0.000,0.0000,0.0000,\
+             0.0000\n"
+        );
+    }
 
     fn row(update: u64, episodes: u64) -> String {
         csv_row(&Progress {

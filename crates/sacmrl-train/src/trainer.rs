@@ -30,8 +30,8 @@ pub use crate::checkpoint::{
     Counters, checkpoint_dir, read_config as checkpoint_config, read_weights as checkpoint_weights,
 };
 use crate::checkpoint::{Restored, Resume};
-pub use crate::driver::{CSV_HEADER, Progress, ProgressSink, batch_progress, csv_row};
 use crate::driver::{DriverIo, MetaRolloutSource, SchedulerLink, WeightsSink, drive};
+pub use crate::driver::{Progress, ProgressSink};
 use sacmrl_config::TrainConfig;
 
 /// The result of a run.

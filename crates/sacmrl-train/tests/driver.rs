@@ -12,7 +12,7 @@ use sacmrl_rollout::{MetaRollout, RolloutWorker};
 use sacmrl_scheduler::SchedulerState;
 use sacmrl_train::checkpoint::{self, Manifest, Resume};
 use sacmrl_train::driver::{
-    CSV_HEADER, DriverIo, MetaRolloutSource, ProgressSink, SchedulerLink, WeightsSink, drive,
+    DriverIo, MetaRolloutSource, ProgressSink, SchedulerLink, WeightsSink, drive,
 };
 use sacmrl_train::trainer::SharedScheduler;
 use sacmrl_train::{Progress, TrainError, train};
@@ -23,7 +23,7 @@ use common::{serial, small_config};
 /// `training.csv` without the timing column (vessel_steps_per_sec).
 fn csv_without_timing(dir: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(dir.join("training.csv")).unwrap();
-    let header: Vec<&str> = CSV_HEADER.trim_end().split(',').collect();
+    let header: Vec<&str> = sacmrl_train::driver::csv_base_columns().collect();
     let timing: Vec<usize> = ["vessel_steps_per_sec", "update_seconds"]
         .iter()
         .map(|name| header.iter().position(|h| h == name).unwrap())
