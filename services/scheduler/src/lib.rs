@@ -761,8 +761,233 @@ pub fn run_cli(cli: SchedulerCli) -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::SchedulerCli;
+    use super::*;
     use sacmrl_runtime::argv::{from_argv, to_argv};
+    use tonic::Code;
+
+    /// The embedded default config with a CEM batch of 4 (a round after 4 reports).
+    fn config(seed: u64) -> TrainConfig {
+        let text = include_str!("../../../configs/train.toml")
+            .replace("batch_size = 32", "batch_size = 4");
+        let mut c = TrainConfig::from_toml_str(&text, "train.toml").unwrap();
+        c.seed = seed;
+        c
+    }
+
+    fn args(state_file: &Path, seed: u64) -> SchedulerArgs {
+        SchedulerArgs {
+            config: config(seed),
+            listen: "127.0.0.1:0".into(),
+            state_file: state_file.to_path_buf(),
+            run_id: "unit".into(),
+            lease_ms: 60_000,
+            persist_every_ms: 500,
+            ready_file: None,
+            metrics_listen: None,
+            lease_limits: LeaseLimits::UNLIMITED,
+            security: sacmrl_runtime::security::SecurityArgs {
+                insecure: true,
+                ..Default::default()
+            }
+            .server("scheduler", "127.0.0.1:0")
+            .unwrap(),
+        }
+    }
+
+    fn rt() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+    }
+
+    fn lease(
+        rt: &tokio::runtime::Runtime,
+        svc: &SchedulerService,
+        worker: &str,
+        n: u32,
+    ) -> Vec<v1::Task> {
+        rt.block_on(svc.lease(Request::new(v1::LeaseRequest {
+            worker_id: worker.into(),
+            max_tasks: n,
+        })))
+        .unwrap()
+        .into_inner()
+        .tasks
+    }
+
+    fn report(
+        rt: &tokio::runtime::Runtime,
+        svc: &SchedulerService,
+        req: v1::ReportRequest,
+    ) -> Result<v1::ReportReply, Status> {
+        rt.block_on(svc.report(Request::new(req)))
+            .map(Response::into_inner)
+    }
+
+    #[test]
+    fn a_cem_round_is_saved_and_a_restarted_scheduler_goes_on_from_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("state.json");
+        let rt = rt();
+        let svc = SchedulerService::new(&args(&file, 3)).unwrap();
+        let tasks = lease(&rt, &svc, "w1", 4);
+        assert_eq!(tasks.len(), 4);
+        let mut last = None;
+        for (i, t) in tasks.iter().enumerate() {
+            last = Some(
+                report(
+                    &rt,
+                    &svc,
+                    v1::ReportRequest {
+                        task_id: t.task_id,
+                        meta_return: -(i as f64),
+                        worker_id: "w1".into(),
+                        ..Default::default()
+                    },
+                )
+                .unwrap(),
+            );
+        }
+        let last = last.unwrap();
+        assert!(last.round_completed && last.round == 1, "{last:?}");
+        // The completed round was written before the answer.
+        let saved = StateFile::read(&file).unwrap();
+        assert_eq!((saved.run_id.as_str(), saved.seed), ("unit", 3));
+        let restarted = SchedulerService::new(&args(&file, 3)).unwrap();
+        let st = restarted.state();
+        assert_eq!((st.round, st.completed, st.outstanding), (1, 4, 0));
+        assert_eq!(st.phi, svc.state().phi);
+        // A state file of another run's seed is refused, not silently mixed in.
+        let e = SchedulerService::new(&args(&file, 4)).unwrap_err();
+        assert!(format!("{e:#}").contains("seed 3"), "{e:#}");
+    }
+
+    #[test]
+    fn reports_of_other_workers_unknown_tasks_and_implausible_values_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let rt = rt();
+        let svc = SchedulerService::new(&args(&dir.path().join("s.json"), 1)).unwrap();
+        let t = lease(&rt, &svc, "w1", 1).remove(0);
+        let req = |worker: &str, meta_return: f64| v1::ReportRequest {
+            task_id: t.task_id,
+            meta_return,
+            worker_id: worker.into(),
+            ..Default::default()
+        };
+        let code = |r: Result<v1::ReportReply, Status>| r.unwrap_err().code();
+        assert_eq!(
+            code(report(&rt, &svc, req("w2", 1.0))),
+            Code::FailedPrecondition
+        );
+        assert_eq!(
+            code(report(&rt, &svc, req("w1", f64::NAN))),
+            Code::InvalidArgument
+        );
+        assert_eq!(
+            code(report(&rt, &svc, req("w1", 1e12))),
+            Code::InvalidArgument
+        );
+        let ahead = v1::ReportRequest {
+            policy_version: limits::MAX_REPORT_VERSION_AHEAD + 1,
+            ..req("w1", 1.0)
+        };
+        assert_eq!(code(report(&rt, &svc, ahead)), Code::FailedPrecondition);
+        let too_many = v1::ReportRequest {
+            episodes: vec![v1::EpisodeOutcome::default(); 2],
+            ..req("w1", 1.0)
+        };
+        assert_eq!(code(report(&rt, &svc, too_many)), Code::InvalidArgument);
+        // None of those counted: the owner's report is taken, once.
+        assert!(report(&rt, &svc, req("w1", 1.0)).is_ok());
+        assert_eq!(code(report(&rt, &svc, req("w1", 1.0))), Code::NotFound);
+        assert_eq!(svc.state().completed, 1);
+    }
+
+    #[test]
+    fn abandon_releases_only_the_callers_own_leases() {
+        let dir = tempfile::tempdir().unwrap();
+        let rt = rt();
+        let svc = SchedulerService::new(&args(&dir.path().join("s.json"), 1)).unwrap();
+        let ids: Vec<u64> = lease(&rt, &svc, "w1", 2)
+            .iter()
+            .map(|t| t.task_id)
+            .collect();
+        let abandon = |worker: &str| {
+            rt.block_on(svc.abandon(Request::new(v1::AbandonRequest {
+                task_ids: ids.clone(),
+                worker_id: worker.into(),
+            })))
+            .unwrap()
+            .into_inner()
+            .released
+        };
+        assert_eq!(abandon("w2"), 0);
+        assert_eq!(svc.state().abandoned, 0);
+        assert_eq!(abandon("w1"), 2);
+        assert_eq!(svc.state().abandoned, 2);
+        // An abandoned task is the next one handed out, to anyone.
+        let again: Vec<u64> = lease(&rt, &svc, "w2", 2)
+            .iter()
+            .map(|t| t.task_id)
+            .collect();
+        let (mut a, mut b) = (again.clone(), ids.clone());
+        a.sort_unstable();
+        b.sort_unstable();
+        assert_eq!(a, b);
+        assert_eq!(svc.state().issued, 2, "re-issued, not drawn anew");
+    }
+
+    #[test]
+    fn check_task_compares_worker_z_and_weight_with_the_lease_and_remembers_reports() {
+        let dir = tempfile::tempdir().unwrap();
+        let rt = rt();
+        let svc = SchedulerService::new(&args(&dir.path().join("s.json"), 1)).unwrap();
+        let t = lease(&rt, &svc, "w1", 1).remove(0);
+        let check = |worker: &str, z: Vec<f64>, w: f64| {
+            rt.block_on(svc.check_task(Request::new(v1::CheckTaskRequest {
+                task_id: t.task_id,
+                worker_id: worker.into(),
+                z,
+                importance_weight: w,
+                learner_policy_version: 0,
+            })))
+            .unwrap()
+            .into_inner()
+        };
+        let ok = check("w1", t.z.clone(), t.importance_weight);
+        assert!(ok.leased && ok.matches && !ok.recently_reported, "{ok:?}");
+        let other = check("w2", t.z.clone(), t.importance_weight);
+        assert_eq!(
+            (other.matches, other.mismatch.as_str()),
+            (false, "worker_id")
+        );
+        let mut z = t.z.clone();
+        z[0] = 1.0 - z[0];
+        let moved = check("w1", z, t.importance_weight);
+        assert_eq!(
+            (moved.matches, moved.mismatch.as_str()),
+            (false, "z_or_importance_weight")
+        );
+        let reweighted = check("w1", t.z.clone(), t.importance_weight * 2.0);
+        assert!(!reweighted.matches);
+        report(
+            &rt,
+            &svc,
+            v1::ReportRequest {
+                task_id: t.task_id,
+                meta_return: 0.5,
+                worker_id: "w1".into(),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let after = check("w1", t.z.clone(), t.importance_weight);
+        assert!(
+            !after.leased && after.recently_reported && after.matches,
+            "{after:?}"
+        );
+    }
 
     #[test]
     fn the_command_line_a_supervisor_builds_parses_back() {
