@@ -110,6 +110,37 @@ fn write_atomic_mode(
     sync_dir(&dir)
 }
 
+/// [`write_atomic`] for a writer that takes a file path rather than a file (an image encoder
+/// that picks its format by the extension): `write` writes the temporary path, which is in
+/// `path`'s directory and ends with `path`'s extension; then fsync, rename, fsync of the
+/// directory as for every other write.
+pub fn write_atomic_via_path(
+    path: &Path,
+    write: impl FnOnce(&Path) -> io::Result<()>,
+) -> io::Result<()> {
+    injected_failure(path)?;
+    let dir = parent_dir(path);
+    std::fs::create_dir_all(&dir)?;
+    let stem = path
+        .file_stem()
+        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "a file path has a name"))?
+        .to_string_lossy()
+        .into_owned();
+    let suffix = match path.extension() {
+        Some(ext) => format!(".tmp.{}", ext.to_string_lossy()),
+        None => ".tmp".to_owned(),
+    };
+    let tmp = tempfile::Builder::new()
+        .prefix(&format!(".{stem}."))
+        .suffix(&suffix)
+        .permissions(permissions())
+        .tempfile_in(&dir)?;
+    write(tmp.path())?;
+    File::open(tmp.path())?.sync_all()?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    sync_dir(&dir)
+}
+
 /// Mode 0644 (the project runs on Linux only).
 fn permissions() -> std::fs::Permissions {
     use std::os::unix::fs::PermissionsExt as _;
@@ -154,6 +185,29 @@ fn hex(bytes: &[u8]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_write_through_a_path_keeps_the_extension_and_the_old_file_on_failure() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("training.png");
+        write_atomic_via_path(&file, |tmp| {
+            assert_eq!(tmp.parent(), Some(dir.path()));
+            assert_eq!(tmp.extension().and_then(|e| e.to_str()), Some("png"));
+            std::fs::write(tmp, b"first")
+        })
+        .unwrap();
+        let failed = write_atomic_via_path(&file, |tmp| {
+            std::fs::write(tmp, b"half")?;
+            Err(io::Error::other("encoder failed"))
+        });
+        assert!(failed.is_err());
+        assert_eq!(std::fs::read(&file).unwrap(), b"first");
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("training.png")]);
+    }
 
     #[test]
     fn a_write_replaces_the_file_and_leaves_no_temporary() {

@@ -262,15 +262,17 @@ pub fn training_curves(
     }
     for (chart, stem) in charts {
         for ext in ["png", "svg"] {
-            // The temporary name keeps the extension: the PNG encoder goes by it.
-            let tmp = out_dir.join(format!(".{stem}.tmp.{ext}"));
+            // Through a path: the PNG encoder picks its format by the temporary's extension.
             let dst = out_dir.join(format!("{stem}.{ext}"));
-            if ext == "png" {
-                write_line_chart_png(chart, &tmp, 1000, 600)?;
-            } else {
-                write_line_chart_svg(chart, &tmp, 1000, 600)?;
-            }
-            std::fs::rename(&tmp, &dst).map_err(|e| crate::checkpoint::io_err(&dst, e))?;
+            sacmrl_fs::write_atomic_via_path(&dst, |tmp| {
+                let drawn = if ext == "png" {
+                    write_line_chart_png(chart, tmp, 1000, 600)
+                } else {
+                    write_line_chart_svg(chart, tmp, 1000, 600)
+                };
+                drawn.map_err(|e| std::io::Error::other(e.to_string()))
+            })
+            .map_err(|e| crate::checkpoint::io_err(&dst, e))?;
         }
     }
     Ok(())
