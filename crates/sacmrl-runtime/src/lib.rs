@@ -15,6 +15,7 @@
 
 pub mod argv;
 pub mod logging;
+pub mod net;
 pub mod security;
 
 pub use logging::{LOG_FORMAT_ENV, LogArgs, LogFormat, init_tracing, log_format};

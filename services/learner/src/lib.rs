@@ -59,10 +59,10 @@ pub struct LearnerCli {
     #[arg(long)]
     pub out: PathBuf,
     /// Address to listen on (port 0 picks a free port).
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_LEARNER_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_LEARNER_ADDR)]
     pub listen: String,
     /// The scheduler's address (task ids of pushed trajectories are checked there).
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_SCHEDULER_ADDR)]
     pub scheduler: String,
     /// Run id (names the shared-memory services).
     #[arg(long, default_value = "default")]

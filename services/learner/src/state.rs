@@ -50,7 +50,7 @@ pub struct Snapshot {
 impl Snapshot {
     pub fn new(weights: &PolicyWeights, updates: u64) -> anyhow::Result<Self> {
         Ok(Self {
-            proto: sacmrl_proto::snapshot_of(weights, updates, sacmrl_proto::net::unix_ms()),
+            proto: sacmrl_proto::snapshot_of(weights, updates, sacmrl_runtime::net::unix_ms()),
             policy: Policy::new(weights)?,
         })
     }
@@ -526,7 +526,7 @@ impl Shared {
                 policy_version: hb.policy_version,
                 vessel_steps: hb.vessel_steps,
                 last_seen: Instant::now(),
-                last_seen_unix_ms: sacmrl_proto::net::unix_ms(),
+                last_seen_unix_ms: sacmrl_runtime::net::unix_ms(),
             },
         );
         Ok(())

@@ -31,12 +31,12 @@ use tokio::sync::mpsc;
 use tonic::Code;
 
 use sacmrl_infer::PolicyWeights;
-use sacmrl_proto::net::Backoff;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::learner_client::LearnerClient;
 use sacmrl_proto::v1::scheduler_client::SchedulerClient;
 use sacmrl_rollout::{MetaRollout, RolloutError, RolloutWorker, TaskSupplier, WorkerConfig};
 use sacmrl_runtime::Shutdown;
+use sacmrl_runtime::net::Backoff;
 use sacmrl_scheduler::TaskSpec;
 use sacmrl_sim::EnvConfig;
 
@@ -64,10 +64,10 @@ impl TransportKind {
 #[derive(Debug, Clone, clap::Args, serde::Serialize)]
 pub struct WorkerCli {
     /// The scheduler's address.
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_SCHEDULER_ADDR)]
     pub scheduler: String,
     /// The learner's address.
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_LEARNER_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_LEARNER_ADDR)]
     pub learner: String,
     /// Trajectory and policy transport: shm (same host as the learner) or grpc.
     #[arg(long, value_enum, default_value_t = TransportKind::Grpc)]
@@ -480,7 +480,8 @@ fn send_shm(
     worker_id: &str,
     shutdown: &Shutdown,
 ) -> anyhow::Result<bool> {
-    let bytes = sacmrl_proto::bundle_of(m, worker_id, sacmrl_proto::net::unix_ns()).encode_to_vec();
+    let bytes =
+        sacmrl_proto::bundle_of(m, worker_id, sacmrl_runtime::net::unix_ns()).encode_to_vec();
     let started = Instant::now();
     loop {
         match sender.send(&bytes, Duration::from_millis(200)) {
@@ -647,7 +648,8 @@ async fn drain_outbox(
     } {
         let m = out.rollout;
         if !out.delivered {
-            let messages = sacmrl_proto::messages_of(&m, &worker_id, sacmrl_proto::net::unix_ns());
+            let messages =
+                sacmrl_proto::messages_of(&m, &worker_id, sacmrl_runtime::net::unix_ns());
             let pushed = with_retry("learner PushTrajectories", &stop, || {
                 let mut l = learner.clone();
                 let msgs = messages.clone();

@@ -82,7 +82,7 @@ fn receive(
 ) -> Result<(), sacmrl_proto::WireError> {
     let sent = header.sent_unix_ns;
     let received = sacmrl_proto::meta_rollout_from_proto(header, chunks, expect)?;
-    let now = sacmrl_proto::net::unix_ns();
+    let now = sacmrl_runtime::net::unix_ns();
     let mut r = recv.lock().expect("recv lock");
     r.latencies_ms.push(now.saturating_sub(sent) as f64 / 1e6);
     r.receiver_seconds += started.elapsed().as_secs_f64();
@@ -137,7 +137,7 @@ fn bench_shm(
     for _ in 0..repeats {
         for m in stream {
             let payload =
-                sacmrl_proto::bundle_of(m, "bench", sacmrl_proto::net::unix_ns()).encode_to_vec();
+                sacmrl_proto::bundle_of(m, "bench", sacmrl_runtime::net::unix_ns()).encode_to_vec();
             bytes += payload.len();
             loop {
                 match sender.send(&payload, Duration::from_millis(500)) {
@@ -263,7 +263,7 @@ fn bench_grpc(
         let started = Instant::now();
         for _ in 0..repeats {
             for m in stream {
-                let msgs = sacmrl_proto::messages_of(m, "bench", sacmrl_proto::net::unix_ns());
+                let msgs = sacmrl_proto::messages_of(m, "bench", sacmrl_runtime::net::unix_ns());
                 bytes += msgs.iter().map(|x| x.encoded_len()).sum::<usize>();
                 client.push_trajectories(tokio_stream::iter(msgs)).await?;
             }
@@ -335,7 +335,7 @@ pub fn cluster(
     let out: PathBuf = std::env::temp_dir().join(format!(
         "sacmrl-bench-cluster-{}-{}",
         std::process::id(),
-        sacmrl_proto::net::unix_ms()
+        sacmrl_runtime::net::unix_ms()
     ));
     let exe = std::env::current_exe()?;
     let mut sup = Command::new(&exe)

@@ -109,13 +109,13 @@ pub fn discover() -> Option<ClusterFile> {
 #[derive(Debug, Clone, Args)]
 pub struct ClusterArgs {
     /// Scheduler listen address (port 0 picks a free port).
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_SCHEDULER_ADDR)]
     pub scheduler_listen: String,
     /// Learner listen address.
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_LEARNER_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_LEARNER_ADDR)]
     pub learner_listen: String,
     /// Control (scale) listen address.
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_CONTROL_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_CONTROL_ADDR)]
     pub control_listen: String,
     /// Worker transport: shm (default) or grpc.
     #[arg(long, value_enum, default_value_t = sacmrl_rollout_worker::TransportKind::Shm)]
@@ -423,7 +423,7 @@ pub fn run_cluster(
         config
             .name
             .replace(|c: char| !c.is_ascii_alphanumeric(), "-"),
-        sacmrl_proto::net::unix_ms(),
+        sacmrl_runtime::net::unix_ms(),
         std::process::id()
     );
     let security = RunSecurity::prepare(out, args)?;
@@ -508,7 +508,7 @@ pub fn run_cluster(
             control_addr: control_addr.to_string(),
             out_dir: out.display().to_string(),
             seed: config.seed,
-            started_unix_ms: sacmrl_proto::net::unix_ms(),
+            started_unix_ms: sacmrl_runtime::net::unix_ms(),
             scheduler_metrics_addr: scheduler_ready.metrics_addr.clone(),
             learner_metrics_addr: learner_ready.metrics_addr.clone(),
             tls_ca: security.ca_file.as_ref().map(|p| p.display().to_string()),
@@ -742,7 +742,7 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
         .learner
         .clone()
         .or_else(|| discovered.as_ref().map(|c| c.learner_addr.clone()))
-        .unwrap_or_else(|| sacmrl_proto::net::DEFAULT_LEARNER_ADDR.to_string());
+        .unwrap_or_else(|| sacmrl_runtime::net::DEFAULT_LEARNER_ADDR.to_string());
     let security = cli_security(&args.security, discovered.as_ref(), &addr)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -824,7 +824,7 @@ pub fn run_scale(args: ScaleArgs) -> Result<()> {
         .control
         .clone()
         .or_else(|| discovered.as_ref().map(|c| c.control_addr.clone()))
-        .unwrap_or_else(|| sacmrl_proto::net::DEFAULT_CONTROL_ADDR.to_string());
+        .unwrap_or_else(|| sacmrl_runtime::net::DEFAULT_CONTROL_ADDR.to_string());
     let security = cli_security(&args.security, discovered.as_ref(), &addr)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

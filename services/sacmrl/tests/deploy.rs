@@ -146,7 +146,7 @@ fn dockerfile_defaults_parse_and_use_the_default_ports() {
     let sched: SchedulerCmd = parse("sacmrl-scheduler", stages["scheduler"].as_ref().unwrap());
     assert_eq!(
         port_of(&sched.args.listen),
-        port_of(sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)
+        port_of(sacmrl_runtime::net::DEFAULT_SCHEDULER_ADDR)
     );
     assert_eq!(
         port_of(sched.args.metrics_listen.as_deref().unwrap()),
@@ -155,7 +155,7 @@ fn dockerfile_defaults_parse_and_use_the_default_ports() {
     let learner: LearnerCmd = parse("sacmrl-learner", stages["learner"].as_ref().unwrap());
     assert_eq!(
         port_of(&learner.args.listen),
-        port_of(sacmrl_proto::net::DEFAULT_LEARNER_ADDR)
+        port_of(sacmrl_runtime::net::DEFAULT_LEARNER_ADDR)
     );
     assert_eq!(
         port_of(learner.args.metrics_listen.as_deref().unwrap()),
@@ -742,7 +742,7 @@ fn kubernetes_manifests_match_the_services() {
     let s: SchedulerCmd = parse("sacmrl-scheduler", &strings(&c["args"]));
     let grpc = port_of(&s.args.listen);
     assert_eq!(grpc, container_port(c, "grpc"));
-    assert_eq!(grpc, port_of(sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR));
+    assert_eq!(grpc, port_of(sacmrl_runtime::net::DEFAULT_SCHEDULER_ADDR));
     let metrics = port_of(s.args.metrics_listen.as_deref().unwrap());
     assert_eq!(metrics, container_port(c, "metrics"));
     assert_eq!(
@@ -771,7 +771,7 @@ fn kubernetes_manifests_match_the_services() {
     let l: LearnerCmd = parse("sacmrl-learner", &strings(&c["args"]));
     let lgrpc = port_of(&l.args.listen);
     assert_eq!(lgrpc, container_port(c, "grpc"));
-    assert_eq!(lgrpc, port_of(sacmrl_proto::net::DEFAULT_LEARNER_ADDR));
+    assert_eq!(lgrpc, port_of(sacmrl_runtime::net::DEFAULT_LEARNER_ADDR));
     let lmetrics = port_of(l.args.metrics_listen.as_deref().unwrap());
     assert_eq!(lmetrics, container_port(c, "metrics"));
     assert_eq!(

@@ -54,10 +54,10 @@ use tonic::{Request, Response, Status};
 
 use sacmrl_config::TrainConfig;
 use sacmrl_proto::limits::{self, for_log};
-use sacmrl_proto::net::unix_ms;
 use sacmrl_proto::v1;
 use sacmrl_proto::v1::scheduler_server::{Scheduler as SchedulerApi, SchedulerServer};
 use sacmrl_runtime::Shutdown;
+use sacmrl_runtime::net::unix_ms;
 use sacmrl_runtime::security::{Caller, check_worker_claim};
 use sacmrl_scheduler::{LeaseLimits, Scheduler, SchedulerError, SchedulerState};
 
@@ -686,7 +686,7 @@ pub struct SchedulerCli {
     #[arg(long)]
     pub config: PathBuf,
     /// Address to listen on (port 0 picks a free port).
-    #[arg(long, default_value = sacmrl_proto::net::DEFAULT_SCHEDULER_ADDR)]
+    #[arg(long, default_value = sacmrl_runtime::net::DEFAULT_SCHEDULER_ADDR)]
     pub listen: String,
     /// State file: restored at start when present, kept up to date while running.
     #[arg(long, default_value = "scheduler-state.json")]
