@@ -90,19 +90,7 @@ fn write_atomic_mode(
     mode: std::fs::Permissions,
     write: impl FnOnce(&mut File) -> io::Result<()>,
 ) -> io::Result<()> {
-    injected_failure(path)?;
-    let dir = parent_dir(path);
-    std::fs::create_dir_all(&dir)?;
-    let name = path
-        .file_name()
-        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "a file path has a name"))?
-        .to_string_lossy()
-        .into_owned();
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&format!(".{name}."))
-        .suffix(".tmp")
-        .permissions(mode)
-        .tempfile_in(&dir)?;
+    let (dir, mut tmp) = temporary_beside(path, mode, false)?;
     write(tmp.as_file_mut())?;
     tmp.as_file_mut().flush()?;
     tmp.as_file().sync_all()?;
@@ -118,27 +106,38 @@ pub fn write_atomic_via_path(
     path: &Path,
     write: impl FnOnce(&Path) -> io::Result<()>,
 ) -> io::Result<()> {
-    injected_failure(path)?;
-    let dir = parent_dir(path);
-    std::fs::create_dir_all(&dir)?;
-    let stem = path
-        .file_stem()
-        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "a file path has a name"))?
-        .to_string_lossy()
-        .into_owned();
-    let suffix = match path.extension() {
-        Some(ext) => format!(".tmp.{}", ext.to_string_lossy()),
-        None => ".tmp".to_owned(),
-    };
-    let tmp = tempfile::Builder::new()
-        .prefix(&format!(".{stem}."))
-        .suffix(&suffix)
-        .permissions(permissions())
-        .tempfile_in(&dir)?;
+    let (dir, tmp) = temporary_beside(path, permissions(), true)?;
     write(tmp.path())?;
     File::open(tmp.path())?.sync_all()?;
     tmp.persist(path).map_err(|e| e.error)?;
     sync_dir(&dir)
+}
+
+/// A new temporary file with a unique name in `path`'s directory (created when missing):
+/// `.<name>.XXXXXX.tmp`, or `.<stem>.XXXXXX.tmp.<extension>` with `keep_extension`. Also where
+/// the test hook fails a write.
+fn temporary_beside(
+    path: &Path,
+    mode: std::fs::Permissions,
+    keep_extension: bool,
+) -> io::Result<(PathBuf, tempfile::NamedTempFile)> {
+    injected_failure(path)?;
+    let dir = parent_dir(path);
+    std::fs::create_dir_all(&dir)?;
+    let no_name = || io::Error::new(io::ErrorKind::InvalidInput, "a file path has a name");
+    let (name, suffix) = match (keep_extension, path.extension()) {
+        (true, Some(ext)) => (
+            path.file_stem().ok_or_else(no_name)?,
+            format!(".tmp.{}", ext.to_string_lossy()),
+        ),
+        _ => (path.file_name().ok_or_else(no_name)?, ".tmp".to_owned()),
+    };
+    let tmp = tempfile::Builder::new()
+        .prefix(&format!(".{}.", name.to_string_lossy()))
+        .suffix(&suffix)
+        .permissions(mode)
+        .tempfile_in(&dir)?;
+    Ok((dir, tmp))
 }
 
 /// Mode 0644 (the project runs on Linux only).
