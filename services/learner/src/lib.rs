@@ -185,14 +185,9 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         .build()?;
 
     // The training thread builds (or restores) the tch learner and hands back the first snapshot.
-    let (first_tx, first_rx) =
-        std::sync::mpsc::channel::<anyhow::Result<(Snapshot, u64, [u64; 3])>>();
+    let (started_tx, started_rx) = std::sync::mpsc::channel::<anyhow::Result<Started>>();
     let (shared_tx, shared_rx) =
         std::sync::mpsc::channel::<(Arc<Shared>, tokio::sync::mpsc::Receiver<state::Ingested>)>();
-    let train_config = config.clone();
-    let out_dir = cli.out.clone();
-    let handle = rt.handle().clone();
-    let stop_on_error = shutdown.clone();
     let shm_cfg = cli.shm.then(|| {
         let mut c = sacmrl_shm::ShmConfig::new(&cli.run_id, cli.max_workers);
         // A short buffer per worker keeps the policy lag of what waits in it small; the
@@ -200,106 +195,40 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         c.trajectory_buffer = 4;
         c
     });
-    let shm_for_train = shm_cfg.clone();
-    let colocated_workers = cli.colocated_workers;
     let (health, health_server) = rt.block_on(sacmrl_runtime::health_service_with_reporter(
         HEALTH_SERVICES,
     ));
+    let thread = TrainThread {
+        config: config.clone(),
+        out_dir: cli.out.clone(),
+        colocated_workers: cli.colocated_workers,
+        shm: shm_cfg.clone(),
+        handle: rt.handle().clone(),
+        started: started_tx,
+        shared: shared_rx,
+    };
     let fail_handle = rt.handle().clone();
+    let stop_on_error = shutdown.clone();
     let trainer =
         std::thread::Builder::new()
             .name("train".into())
             .spawn(move || -> anyhow::Result<()> {
-                let body = move || -> anyhow::Result<()> {
-                    let restored = match train_loop::restore(&train_config, &out_dir) {
-                        Ok(r) => r,
-                        Err(e) => {
-                            let _ = first_tx.send(Err(anyhow::anyhow!("{e:#}")));
-                            return Err(e);
-                        }
-                    };
-                    let threads = train_config.learner.threads_for(
-                        sacmrl_learner::learner::available_cores(),
-                        colocated_workers,
-                    );
-                    sacmrl_learner::learner::set_torch_threads(threads);
-                    tracing::info!(threads, colocated_workers, "libtorch threads");
-                    if let Some(dir) = &restored.resumed_from {
-                        tracing::info!(
-                            version = restored.learner.policy_version(),
-                            updates = restored.manifest.counters.updates,
-                            "resumed from {}",
-                            dir.display()
-                        );
-                    }
-                    let weights = restored.learner.weights()?;
-                    let c = &restored.manifest.counters;
-                    let _ = first_tx.send(Ok((
-                        Snapshot::new(&weights, c.updates)?,
-                        c.updates,
-                        [c.vessel_steps, c.agent_steps, c.episodes],
-                    )));
-                    let (shared, rx) = shared_rx.recv().context("learner start-up")?;
-                    let mut publisher = match &shm_for_train {
-                        Some(cfg) => Some(sacmrl_shm::PolicyPublisher::open(cfg)?),
-                        None => None,
-                    };
-                    if let Some(p) = publisher.as_mut() {
-                        p.publish(
-                            &shared
-                                .snapshot(0)
-                                .expect("first snapshot")
-                                .proto
-                                .encode_to_vec(),
-                        )?;
-                    }
-                    train_loop::run(
-                        &train_config,
-                        &out_dir,
-                        restored,
-                        shared.clone(),
-                        rx,
-                        handle,
-                        |snap| {
-                            if let Some(p) = publisher.as_mut()
-                                && let Err(e) = p.publish(&snap.proto.encode_to_vec())
-                            {
-                                tracing::warn!("publishing the policy over shared memory: {e}");
-                            }
-                        },
-                    )
-                };
-                let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(body))
-                    .unwrap_or_else(|panic| {
-                        let what = panic
-                            .downcast_ref::<String>()
-                            .cloned()
-                            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                            .unwrap_or_else(|| "a panic".into());
-                        Err(anyhow::anyhow!("the training thread panicked: {what}"))
-                    });
-                if let Err(e) = &result {
-                    // A learner that cannot train must not look alive: NOT_SERVING, then stop
-                    // the process (non-zero exit), and exit for sure if streams hold it open.
-                    tracing::error!("training stopped: {e:#}");
-                    fail_handle.block_on(sacmrl_runtime::set_not_serving(&health, HEALTH_SERVICES));
-                    stop_on_error.trigger();
-                    let _ = std::thread::Builder::new()
-                        .name("exit-watchdog".into())
-                        .spawn(|| {
-                            std::thread::sleep(FAILED_EXIT_GRACE);
-                            eprintln!(
-                                "error: training stopped and the server did not shut down within \
-                             {} s; exiting",
-                                FAILED_EXIT_GRACE.as_secs()
-                            );
-                            std::process::exit(1);
+                let result =
+                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train_thread(thread)))
+                        .unwrap_or_else(|panic| {
+                            let what = panic
+                                .downcast_ref::<String>()
+                                .cloned()
+                                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                                .unwrap_or_else(|| "a panic".into());
+                            Err(anyhow::anyhow!("the training thread panicked: {what}"))
                         });
+                if let Err(e) = &result {
+                    stop_after_training_failed(e, &health, &fail_handle, &stop_on_error);
                 }
                 result
             })?;
-    let (first, updates, [vessel_steps, agent_steps, episodes]) =
-        first_rx.recv().context("learner start-up")??;
+    let Started { snapshot, counters } = started_rx.recv().context("learner start-up")??;
     let _enter = rt.enter();
     let scheduler =
         SchedulerClient::new(sacmrl_runtime::channel(&cli.scheduler, &client_security)?)
@@ -322,15 +251,19 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
             push_idle_timeout: Duration::from_millis(cli.push_idle_timeout_ms.max(1)),
             push_stream_timeout: Duration::from_millis(cli.push_stream_timeout_ms.max(1)),
         },
-        Arc::new(first),
+        Arc::new(snapshot),
         scheduler,
         config.run.updates,
     );
-    shared.restore_counters(vessel_steps, agent_steps, episodes);
+    shared.restore_counters(
+        counters.vessel_steps,
+        counters.agent_steps,
+        counters.episodes,
+    );
     {
         let mut p = shared.progress.lock().expect("progress lock");
-        p.updates = updates;
-        p.finished = updates >= config.run.updates;
+        p.updates = counters.updates;
+        p.finished = counters.updates >= config.run.updates;
     }
     shared_tx
         .send((shared.clone(), rx))
@@ -362,6 +295,113 @@ pub fn run(cli: LearnerCli, shutdown: Shutdown) -> anyhow::Result<()> {
         .map_err(|_| anyhow::anyhow!("the training thread panicked"))?;
     served?;
     trained
+}
+
+/// What the training thread hands back before it trains: the first policy snapshot and the
+/// run's counters as restored (zero for a fresh run).
+struct Started {
+    snapshot: Snapshot,
+    counters: sacmrl_train::checkpoint::Counters,
+}
+
+/// What the training thread starts from.
+struct TrainThread {
+    config: TrainConfig,
+    out_dir: PathBuf,
+    colocated_workers: usize,
+    /// The shared-memory policy service to publish on, when workers use shared memory.
+    shm: Option<sacmrl_shm::ShmConfig>,
+    handle: tokio::runtime::Handle,
+    started: std::sync::mpsc::Sender<anyhow::Result<Started>>,
+    shared: std::sync::mpsc::Receiver<(Arc<Shared>, tokio::sync::mpsc::Receiver<state::Ingested>)>,
+}
+
+/// The training thread: builds or restores the tch learner, reports [`Started`], waits for the
+/// shared state, publishes the first policy over shared memory and runs the training loop.
+fn train_thread(t: TrainThread) -> anyhow::Result<()> {
+    let restored = match train_loop::restore(&t.config, &t.out_dir) {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = t.started.send(Err(anyhow::anyhow!("{e:#}")));
+            return Err(e);
+        }
+    };
+    let threads = t.config.learner.threads_for(
+        sacmrl_learner::learner::available_cores(),
+        t.colocated_workers,
+    );
+    sacmrl_learner::learner::set_torch_threads(threads);
+    tracing::info!(
+        threads,
+        colocated_workers = t.colocated_workers,
+        "libtorch threads"
+    );
+    if let Some(dir) = &restored.resumed_from {
+        tracing::info!(
+            version = restored.learner.policy_version(),
+            updates = restored.manifest.counters.updates,
+            "resumed from {}",
+            dir.display()
+        );
+    }
+    let weights = restored.learner.weights()?;
+    let counters = restored.manifest.counters;
+    let _ = t.started.send(Ok(Started {
+        snapshot: Snapshot::new(&weights, counters.updates)?,
+        counters,
+    }));
+    let (shared, rx) = t.shared.recv().context("learner start-up")?;
+    let mut publisher = match &t.shm {
+        Some(cfg) => Some(sacmrl_shm::PolicyPublisher::open(cfg)?),
+        None => None,
+    };
+    if let Some(p) = publisher.as_mut() {
+        p.publish(
+            &shared
+                .snapshot(0)
+                .expect("first snapshot")
+                .proto
+                .encode_to_vec(),
+        )?;
+    }
+    train_loop::run(
+        &t.config,
+        &t.out_dir,
+        restored,
+        shared.clone(),
+        rx,
+        t.handle,
+        |snap| {
+            if let Some(p) = publisher.as_mut()
+                && let Err(e) = p.publish(&snap.proto.encode_to_vec())
+            {
+                tracing::warn!("publishing the policy over shared memory: {e}");
+            }
+        },
+    )
+}
+
+/// A learner that cannot train must not look alive: NOT_SERVING, then stop the process
+/// (non-zero exit), and exit for sure if streams hold it open.
+fn stop_after_training_failed(
+    e: &anyhow::Error,
+    health: &tonic_health::server::HealthReporter,
+    handle: &tokio::runtime::Handle,
+    shutdown: &Shutdown,
+) {
+    tracing::error!("training stopped: {e:#}");
+    handle.block_on(sacmrl_runtime::set_not_serving(health, HEALTH_SERVICES));
+    shutdown.trigger();
+    let _ = std::thread::Builder::new()
+        .name("exit-watchdog".into())
+        .spawn(|| {
+            std::thread::sleep(FAILED_EXIT_GRACE);
+            eprintln!(
+                "error: training stopped and the server did not shut down within {} s; exiting",
+                FAILED_EXIT_GRACE.as_secs()
+            );
+            std::process::exit(1);
+        });
 }
 
 async fn serve(
