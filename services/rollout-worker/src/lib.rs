@@ -329,87 +329,23 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
 
     // The rollout thread.
     let rollout = {
-        let transport = cli.transport;
-        let run_id = setup.run_id.clone();
-        let max_workers = 64;
-        let worker_id = worker_id.clone();
-        let version = version.clone();
-        let vessel_steps = vessel_steps.clone();
-        let stop = stop_rollout.clone();
-        let shutdown = shutdown.clone();
-        let metrics = metrics.clone();
-        std::thread::Builder::new().name("rollout".into()).spawn(
-            move || -> anyhow::Result<()> {
-                let shm_cfg = sacmrl_shm::ShmConfig::new(&run_id, max_workers);
-                let mut shm = match transport {
-                    TransportKind::Shm => Some((
-                        sacmrl_shm::TrajectorySender::open(&shm_cfg, &worker_id)?,
-                        sacmrl_shm::PolicySubscriber::open(&shm_cfg)?,
-                    )),
-                    TransportKind::Grpc => None,
-                };
-                let mut supplier = ChannelSupplier { rx: task_rx };
-                let mut worker = RolloutWorker::new(
-                    setup.worker.clone(),
-                    setup.env.clone(),
-                    setup.max_vessels,
-                    &setup.weights,
-                    seed,
-                    &mut supplier,
-                )?;
-                while !stop.is_triggered() && !shutdown.is_triggered() {
-                    // A new policy?
-                    let newest = match &mut shm {
-                        Some((_, sub)) => match sub.try_latest()? {
-                            Some(bytes) => {
-                                let snap = v1::PolicySnapshot::decode(bytes.as_slice())?;
-                                Some(sacmrl_proto::weights_of(&snap)?)
-                            }
-                            None => None,
-                        },
-                        None => policy_slot.lock().expect("policy slot").take(),
-                    };
-                    if let Some(w) = newest
-                        && w.policy_version != worker.policy_version()
-                    {
-                        worker.set_policy(&w)?;
-                        version.store(w.policy_version, Ordering::Release);
-                        metrics.policy_version.set(w.policy_version as i64);
-                    }
-                    let finished = match worker.step(&mut supplier) {
-                        Ok(f) => f,
-                        Err(RolloutError::Supplier(_)) => break,
-                        Err(e) => return Err(e.into()),
-                    };
-                    for m in finished {
-                        vessel_steps.fetch_add(m.vessel_steps, Ordering::Relaxed);
-                        metrics.vessel_steps.inc_by(m.vessel_steps);
-                        let delivered = match &mut shm {
-                            Some((sender, _)) => {
-                                let ok = send_shm(sender, &m, &worker_id, &shutdown)?;
-                                if ok {
-                                    metrics.pushed("shm");
-                                } else {
-                                    metrics.push_failures.inc();
-                                }
-                                ok
-                            }
-                            None => false,
-                        };
-                        if out_tx
-                            .blocking_send(Outgoing {
-                                rollout: m,
-                                delivered,
-                            })
-                            .is_err()
-                        {
-                            return Ok(());
-                        }
-                    }
-                }
-                Ok(())
-            },
-        )?
+        let ctx = RolloutLoop {
+            transport: cli.transport,
+            worker_id: worker_id.clone(),
+            setup,
+            seed,
+            tasks: task_rx,
+            out: out_tx,
+            policy_slot: policy_slot.clone(),
+            version: version.clone(),
+            vessel_steps: vessel_steps.clone(),
+            metrics: metrics.clone(),
+            stop: stop_rollout.clone(),
+            shutdown: shutdown.clone(),
+        };
+        std::thread::Builder::new()
+            .name("rollout".into())
+            .spawn(move || rollout_loop(ctx))?
     };
 
     // Wait for the rollout thread (it ends on shutdown or on an error).
@@ -428,28 +364,7 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
             drain_shutdown.trigger();
             tracing::warn!("grace period over: dropping unsent meta-rollouts");
         }
-        let ids: Vec<u64> = held.lock().expect("held").drain().collect();
-        if !ids.is_empty() {
-            let mut s = scheduler.clone();
-            match tokio::time::timeout(
-                Duration::from_secs(3),
-                s.abandon(v1::AbandonRequest {
-                    task_ids: ids.clone(),
-                    worker_id: worker_id.clone(),
-                }),
-            )
-            .await
-            {
-                Ok(Ok(r)) => tracing::info!(
-                    released = r.into_inner().released,
-                    "abandoned unfinished leases"
-                ),
-                _ => tracing::warn!(
-                    leases = ids.len(),
-                    "could not abandon leases; they expire at their deadline"
-                ),
-            }
-        }
+        abandon_held(&scheduler, &held, &worker_id).await;
         if let Some(w) = watcher {
             w.abort();
         }
@@ -469,6 +384,141 @@ pub fn run(cli: WorkerCli, shutdown: Shutdown) -> anyhow::Result<()> {
     });
     tracing::info!(worker = %worker_id, "worker stopped");
     rollout_result
+}
+
+/// Gives the scheduler back the leases this worker still holds (their meta-rollouts will not
+/// come), so they are re-issued at once instead of at their deadline.
+async fn abandon_held(scheduler: &SchedulerClient<Channel>, held: &Held, worker_id: &str) {
+    let ids: Vec<u64> = held.lock().expect("held").drain().collect();
+    if !ids.is_empty() {
+        let mut s = scheduler.clone();
+        match tokio::time::timeout(
+            Duration::from_secs(3),
+            s.abandon(v1::AbandonRequest {
+                task_ids: ids.clone(),
+                worker_id: worker_id.to_owned(),
+            }),
+        )
+        .await
+        {
+            Ok(Ok(r)) => tracing::info!(
+                released = r.into_inner().released,
+                "abandoned unfinished leases"
+            ),
+            _ => tracing::warn!(
+                leases = ids.len(),
+                "could not abandon leases; they expire at their deadline"
+            ),
+        }
+    }
+}
+
+/// What the rollout thread runs with.
+struct RolloutLoop {
+    transport: TransportKind,
+    worker_id: String,
+    setup: Setup,
+    seed: u64,
+    /// Leased tasks, from the prefetcher.
+    tasks: mpsc::Receiver<TaskSpec>,
+    /// Finished meta-rollouts, to the outbox (push when not sent over shm, then report).
+    out: mpsc::Sender<Outgoing>,
+    /// The newest policy from `WatchPolicy` (gRPC transport).
+    policy_slot: Arc<Mutex<Option<PolicyWeights>>>,
+    version: Arc<AtomicU64>,
+    vessel_steps: Arc<AtomicU64>,
+    metrics: sacmrl_metrics::WorkerMetrics,
+    stop: Shutdown,
+    shutdown: Shutdown,
+}
+
+/// The rollout thread: steps the simulator with the newest policy, sends each finished
+/// meta-rollout over shared memory (shm transport) and hands it to the outbox, until shutdown,
+/// the end of the task supply, or an error.
+fn rollout_loop(ctx: RolloutLoop) -> anyhow::Result<()> {
+    let RolloutLoop {
+        transport,
+        worker_id,
+        setup,
+        seed,
+        tasks,
+        out,
+        policy_slot,
+        version,
+        vessel_steps,
+        metrics,
+        stop,
+        shutdown,
+    } = ctx;
+    let max_workers = 64;
+    let shm_cfg = sacmrl_shm::ShmConfig::new(&setup.run_id, max_workers);
+    let mut shm = match transport {
+        TransportKind::Shm => Some((
+            sacmrl_shm::TrajectorySender::open(&shm_cfg, &worker_id)?,
+            sacmrl_shm::PolicySubscriber::open(&shm_cfg)?,
+        )),
+        TransportKind::Grpc => None,
+    };
+    let mut supplier = ChannelSupplier { rx: tasks };
+    let mut worker = RolloutWorker::new(
+        setup.worker.clone(),
+        setup.env.clone(),
+        setup.max_vessels,
+        &setup.weights,
+        seed,
+        &mut supplier,
+    )?;
+    while !stop.is_triggered() && !shutdown.is_triggered() {
+        // A new policy?
+        let newest = match &mut shm {
+            Some((_, sub)) => match sub.try_latest()? {
+                Some(bytes) => {
+                    let snap = v1::PolicySnapshot::decode(bytes.as_slice())?;
+                    Some(sacmrl_proto::weights_of(&snap)?)
+                }
+                None => None,
+            },
+            None => policy_slot.lock().expect("policy slot").take(),
+        };
+        if let Some(w) = newest
+            && w.policy_version != worker.policy_version()
+        {
+            worker.set_policy(&w)?;
+            version.store(w.policy_version, Ordering::Release);
+            metrics.policy_version.set(w.policy_version as i64);
+        }
+        let finished = match worker.step(&mut supplier) {
+            Ok(f) => f,
+            Err(RolloutError::Supplier(_)) => break,
+            Err(e) => return Err(e.into()),
+        };
+        for m in finished {
+            vessel_steps.fetch_add(m.vessel_steps, Ordering::Relaxed);
+            metrics.vessel_steps.inc_by(m.vessel_steps);
+            let delivered = match &mut shm {
+                Some((sender, _)) => {
+                    let ok = send_shm(sender, &m, &worker_id, &shutdown)?;
+                    if ok {
+                        metrics.pushed("shm");
+                    } else {
+                        metrics.push_failures.inc();
+                    }
+                    ok
+                }
+                None => false,
+            };
+            if out
+                .blocking_send(Outgoing {
+                    rollout: m,
+                    delivered,
+                })
+                .is_err()
+            {
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Publishes a meta-rollout over shared memory, waiting while the learner's buffer is full.
