@@ -427,55 +427,15 @@ pub fn run_cluster(
         std::process::id()
     );
     let security = RunSecurity::prepare(out, args)?;
-    let scheduler_ready_file = out.join(".scheduler.ready");
-    let scheduler_cli = sacmrl_scheduler_svc::SchedulerCli {
-        listen: args.scheduler_listen.clone(),
-        state_file: out.join(checkpoint::SCHEDULER_STATE_FILE),
-        run_id: run_id.clone(),
-        lease_ms: args.lease_ms,
-        ready_file: Some(scheduler_ready_file.clone()),
-        metrics_listen: args.scheduler_metrics_listen.clone(),
-        ..sacmrl_scheduler_svc::SchedulerCli::new(resolved.clone())?
-    };
-    let (mut scheduler, scheduler_ready) = start_service(
-        &exe,
-        "scheduler",
-        to_argv(&scheduler_cli)?,
-        &security.servers,
-        &scheduler_ready_file,
-        &log_dir,
+    let Roles {
+        mut scheduler,
+        scheduler_ready,
+        mut learner,
+        learner_ready,
+    } = start_roles(
+        &exe, &resolved, out, &run_id, n_workers, args, &security, &log_dir,
     )?;
     let scheduler_addr = scheduler_ready.addr.clone();
-    let learner_ready_file = out.join(".learner.ready");
-    let learner_cli = sacmrl_learner_svc::LearnerCli {
-        listen: args.learner_listen.clone(),
-        scheduler: scheduler_addr.clone(),
-        run_id: run_id.clone(),
-        shm: args.transport == sacmrl_rollout_worker::TransportKind::Shm,
-        colocated_workers: n_workers,
-        ready_file: Some(learner_ready_file.clone()),
-        metrics_listen: args.learner_metrics_listen.clone(),
-        ..sacmrl_learner_svc::LearnerCli::new(resolved.clone(), out.to_path_buf())?
-    };
-    let learner_started = to_argv(&learner_cli).and_then(|argv| {
-        start_service(
-            &exe,
-            "learner",
-            argv,
-            &security.servers,
-            &learner_ready_file,
-            &log_dir,
-        )
-    });
-    let (mut learner, learner_ready) = match learner_started {
-        Ok(x) => x,
-        Err(e) => {
-            terminate(&mut scheduler.child);
-            wait_or_kill(&mut scheduler.child, Duration::from_secs(10));
-            return Err(e);
-        }
-    };
-
     let learner_addr = learner_ready.addr.clone();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
@@ -551,42 +511,16 @@ pub fn run_cluster(
         let client_security = security.servers.client(&[&learner_addr])?;
         let mut client =
             LearnerClient::new(sacmrl_runtime::channel(&learner_addr, &client_security)?);
-        let mut last_updates = 0;
-        let finished = loop {
-            std::thread::sleep(Duration::from_millis(500));
-            if interrupted.is_triggered() {
-                break false;
-            }
-            if let Ok(Some(status)) = learner.child.try_wait() {
-                bail!(
-                    "the learner exited ({status}); see {}/learner.log",
-                    log_dir.display()
-                );
-            }
-            if let Ok(Some(status)) = scheduler.child.try_wait() {
-                bail!(
-                    "the scheduler exited ({status}); see {}/scheduler.log",
-                    log_dir.display()
-                );
-            }
-            workers.lock().expect("workers lock").reap()?;
-            let st = rt.block_on(async {
-                tokio::time::timeout(
-                    Duration::from_secs(2),
-                    client.get_status(v1::GetStatusRequest {}),
-                )
-                .await
-            });
-            if let Ok(Ok(st)) = st {
-                let st = st.into_inner();
-                pb.set_position(st.updates);
-                pb.set_message(status_line(&st));
-                last_updates = st.updates;
-                if st.finished {
-                    break true;
-                }
-            }
-        };
+        let (finished, last_updates) = follow_training(
+            &rt,
+            &mut client,
+            &mut learner,
+            &mut scheduler,
+            &workers,
+            &interrupted,
+            &log_dir,
+            pb,
+        )?;
         stop_control.trigger();
         let _ = rt.block_on(server);
         if !finished {
@@ -609,6 +543,134 @@ pub fn run_cluster(
         tracing::warn!("adding the sampler state to the checkpoint: {e:#}");
     }
     result
+}
+
+/// The scheduler and learner processes of a local training, started and ready.
+struct Roles {
+    scheduler: Service,
+    scheduler_ready: sacmrl_runtime::ReadyFile,
+    learner: Service,
+    learner_ready: sacmrl_runtime::ReadyFile,
+}
+
+/// Starts the scheduler, waits for it, then the learner pointed at it (the scheduler is
+/// stopped again when the learner does not come up).
+#[allow(clippy::too_many_arguments)]
+fn start_roles(
+    exe: &Path,
+    resolved: &Path,
+    out: &Path,
+    run_id: &str,
+    n_workers: usize,
+    args: &ClusterArgs,
+    security: &RunSecurity,
+    log_dir: &Path,
+) -> Result<Roles> {
+    let scheduler_ready_file = out.join(".scheduler.ready");
+    let scheduler_cli = sacmrl_scheduler_svc::SchedulerCli {
+        listen: args.scheduler_listen.clone(),
+        state_file: out.join(checkpoint::SCHEDULER_STATE_FILE),
+        run_id: run_id.to_owned(),
+        lease_ms: args.lease_ms,
+        ready_file: Some(scheduler_ready_file.clone()),
+        metrics_listen: args.scheduler_metrics_listen.clone(),
+        ..sacmrl_scheduler_svc::SchedulerCli::new(resolved.to_path_buf())?
+    };
+    let (mut scheduler, scheduler_ready) = start_service(
+        exe,
+        "scheduler",
+        to_argv(&scheduler_cli)?,
+        &security.servers,
+        &scheduler_ready_file,
+        log_dir,
+    )?;
+    let learner_ready_file = out.join(".learner.ready");
+    let learner_cli = sacmrl_learner_svc::LearnerCli {
+        listen: args.learner_listen.clone(),
+        scheduler: scheduler_ready.addr.clone(),
+        run_id: run_id.to_owned(),
+        shm: args.transport == sacmrl_rollout_worker::TransportKind::Shm,
+        colocated_workers: n_workers,
+        ready_file: Some(learner_ready_file.clone()),
+        metrics_listen: args.learner_metrics_listen.clone(),
+        ..sacmrl_learner_svc::LearnerCli::new(resolved.to_path_buf(), out.to_path_buf())?
+    };
+    let learner_started = to_argv(&learner_cli).and_then(|argv| {
+        start_service(
+            exe,
+            "learner",
+            argv,
+            &security.servers,
+            &learner_ready_file,
+            log_dir,
+        )
+    });
+    match learner_started {
+        Ok((learner, learner_ready)) => Ok(Roles {
+            scheduler,
+            scheduler_ready,
+            learner,
+            learner_ready,
+        }),
+        Err(e) => {
+            terminate(&mut scheduler.child);
+            wait_or_kill(&mut scheduler.child, Duration::from_secs(10));
+            Err(e)
+        }
+    }
+}
+
+/// Follows a running training every 500 ms until the learner says it is finished (true) or
+/// SIGINT/SIGTERM (false), with the number of updates last seen: the progress bar from the
+/// learner's status, crashed workers replaced, and an error when the learner or the scheduler
+/// exits.
+#[allow(clippy::too_many_arguments)]
+fn follow_training(
+    rt: &tokio::runtime::Runtime,
+    client: &mut LearnerClient<sacmrl_runtime::Channel>,
+    learner: &mut Service,
+    scheduler: &mut Service,
+    workers: &Mutex<Workers>,
+    interrupted: &sacmrl_runtime::Shutdown,
+    log_dir: &Path,
+    pb: &indicatif::ProgressBar,
+) -> Result<(bool, u64)> {
+    let mut last_updates = 0;
+    loop {
+        std::thread::sleep(Duration::from_millis(500));
+        if interrupted.is_triggered() {
+            return Ok((false, last_updates));
+        }
+        if let Ok(Some(status)) = learner.child.try_wait() {
+            bail!(
+                "the learner exited ({status}); see {}/learner.log",
+                log_dir.display()
+            );
+        }
+        if let Ok(Some(status)) = scheduler.child.try_wait() {
+            bail!(
+                "the scheduler exited ({status}); see {}/scheduler.log",
+                log_dir.display()
+            );
+        }
+        workers.lock().expect("workers lock").reap()?;
+        let st = rt.block_on(async {
+            tokio::time::timeout(
+                Duration::from_secs(2),
+                client.get_status(v1::GetStatusRequest {}),
+            )
+            .await
+        });
+        if let Ok(Ok(st)) = st {
+            let st = st.into_inner();
+            pb.set_position(st.updates);
+            pb.set_message(status_line(&st));
+            last_updates = st.updates;
+            if st.finished {
+                return Ok((true, last_updates));
+            }
+        }
+    }
 }
 
 /// The TLS material and tokens of one local training, and what each child gets.
