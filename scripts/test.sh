@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it (`.ci/run` calls this script): set-up, formatting, lints,
-# every test of the workspace, the Python package's tests, and the docker compose test where a
-# Docker engine runs. Safe to run on a fresh clone.
+# the libraries' docs, every test of the workspace, the Python package's tests, and the docker
+# compose test where a Docker engine runs. Safe to run on a fresh clone.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -12,6 +12,9 @@ cargo fmt --all -- --check
 
 echo "== cargo clippy (all targets, -D warnings)" >&2
 cargo clippy --workspace --all-targets --locked -- -D warnings
+
+echo "== cargo doc (the libraries, warnings denied: broken links and the like)" >&2
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --lib --locked
 
 echo "== cargo test" >&2
 cargo test --workspace --locked

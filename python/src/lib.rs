@@ -1,15 +1,15 @@
 //! `sacmrl._core`: the native half of the `sacmrl` Python package.
 //!
 //! Thin bindings, no simulation or network logic of their own:
-//! - [`sim::Sim`]: a `BatchEnv` of `n_envs` episodes with its scenario source (a scenario, or a
+//! - `sim::Sim`: a `BatchEnv` of `n_envs` episodes with its scenario source (a scenario, or a
 //!   generator with per-environment seeded RNGs), single-agent views (one own ship per
 //!   episode, the other policy vessels handed to a scripted controller) for `ShipEnv` and
 //!   `ShipVectorEnv`, per-slot views for `ShipParallelEnv`, the two Gymnasium autoreset modes,
 //!   encounter information (DCPA/TCPA, COLREGs class) and the path diagram as RGB pixels.
-//! - [`policy::RustPolicy`]: the pure-Rust network (`sacmrl-infer`) on numpy arrays, its
-//!   weights as numpy arrays (what the PyTorch module loads), and [`policy::Agent`], which
+//! - `policy::RustPolicy`: the pure-Rust network (`sacmrl-infer`) on numpy arrays, its
+//!   weights as numpy arrays (what the PyTorch module loads), and `policy::Agent`, which
 //!   drives the policy vessels of a `Sim` exactly as `sacmrl simulate` and `sacmrl eval` do.
-//! - [`maps`]: the evaluation maps of `sacmrl eval` (same z draws and scenario seeds).
+//! - `maps`: the evaluation maps of `sacmrl eval` (same z draws and scenario seeds).
 //!
 //! The Python modules (`sacmrl.env`, `sacmrl.policy`, ...) build the Gymnasium and PettingZoo
 //! APIs on top.

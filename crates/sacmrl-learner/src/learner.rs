@@ -6,7 +6,7 @@
 //!    current version: GAE on the behaviour values. Data of an older version (a lagged worker;
 //!    `learner.off_policy = "vtrace"`): the current network first re-evaluates it without
 //!    gradient (the proximal policy π and critic V), then V-trace value targets and
-//!    trace-truncated advantages ([`vtrace_gae`](crate::objectives::vtrace_gae)), with PPO's
+//!    trace-truncated advantages ([`crate::objectives::vtrace_gae`]), with PPO's
 //!    clipped ratio still taken against the behaviour policy μ (as APPO does): the trust
 //!    region stays anchored at the data, so a lagged batch cannot move the policy further
 //!    than a fresh one. `max_policy_lag` is the hard limit beyond which a meta-rollout is

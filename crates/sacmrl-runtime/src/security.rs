@@ -432,7 +432,7 @@ fn read_identities(file: &Path) -> anyhow::Result<Vec<(String, String)>> {
     Ok(out)
 }
 
-/// The host part of an address ("host:port", "[::1]:port" or a URI).
+/// The host part of an address ("host:port", "\[::1\]:port" or a URI).
 pub fn host_of(addr: &str) -> String {
     let rest = addr.split_once("://").map_or(addr, |(_, r)| r);
     let authority = rest.split('/').next().unwrap_or(rest);

@@ -58,7 +58,7 @@ pub struct TaskConfig {
     /// Default 2.
     #[serde(default = "default_episodes_per_task")]
     pub episodes_per_task: u32,
-    /// Dimensions of z held fixed, by name (see `sacmrl scenario generators`), values in [0,1].
+    /// Dimensions of z held fixed, by name (see `sacmrl scenario generators`), values in \[0,1\].
     #[serde(default)]
     pub fixed_z: BTreeMap<String, f64>,
     /// The controller of the generator's scripted vessels that steer (`goal-seeking`, the

@@ -16,7 +16,7 @@
 //! - Scripted controllers besides the policy: `keep-course`, `goal-seeking` (PD to the goal) and
 //!   `vo` (COLREGs-constrained velocity obstacles, `vo`), whose encounter classes come from
 //!   `risk` (Rules 13–15).
-//! - Scenario generators (`generators`) map a bounded parameter vector z ∈ [0,1]^d and a seed to
+//! - Scenario generators (`generators`) map a bounded parameter vector z ∈ \[0,1\]^d and a seed to
 //!   a valid scenario; the CEM task sampler moves the distribution of z.
 //!
 //! Non-goals: hydrodynamic hull models (MMG), wind, waves and currents; rendering (see

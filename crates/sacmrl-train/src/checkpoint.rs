@@ -24,7 +24,7 @@
 //!   scheduler-state.json     scheduler service's state file (what a restarted scheduler reads)
 //! ```
 //!
-//! Crash safety ([`write`]): a checkpoint is written into a fresh `.checkpoint.tmp*/`, every
+//! Crash safety ([`write()`]): a checkpoint is written into a fresh `.checkpoint.tmp*/`, every
 //! file through `sacmrl_fs::write_atomic` (fsynced), then `checksums.json` and an fsync of the
 //! directory; only then is the previous `checkpoint/` renamed to `checkpoint.old/` (replacing
 //! the one before it) and the new one renamed into place, each rename fsynced. At no instant
@@ -76,7 +76,7 @@ pub const CHECKSUMS: &str = "checksums.json";
 pub const CHECKPOINT_OLD: &str = "checkpoint.old";
 /// Prefix of the temporary directories checkpoints are written into.
 const TMP_PREFIX: &str = ".checkpoint.tmp";
-/// Test hook: milliseconds to pause inside the swap window of [`write`] (after the previous
+/// Test hook: milliseconds to pause inside the swap window of [`write()`] (after the previous
 /// checkpoint became `checkpoint.old/`, before the new one is renamed into place), so that
 /// fault tests can kill the process exactly there.
 pub const SWAP_PAUSE_ENV: &str = "SACMRL_TEST_CHECKPOINT_SWAP_PAUSE_MS";
@@ -458,7 +458,7 @@ pub fn read_scheduler_state(dir: &Path) -> Result<Option<SchedulerState>, TrainE
 
 /// Adds (or replaces) the sampler state of an existing checkpoint directory (the local
 /// cluster's supervisor, once the scheduler process has saved its final state): a copy of the
-/// checkpoint with the new `scheduler.json` and checksums, swapped in as [`write`] does.
+/// checkpoint with the new `scheduler.json` and checksums, swapped in as [`write()`] does.
 pub fn write_scheduler_state(dir: &Path, state: &SchedulerState) -> Result<(), TrainError> {
     verify(dir)?;
     let parent = dir.parent().unwrap_or(Path::new("."));

@@ -101,7 +101,7 @@ pub struct StepOutput {
     pub truncated: Vec<bool>,
     /// [n_envs, max_vessels]: after the step, the slot is a policy vessel that must act next.
     pub agent_active: Vec<bool>,
-    /// [n_envs]: the episode ended on this step.
+    /// \[n_envs\]: the episode ended on this step.
     pub episode_done: Vec<bool>,
     /// Summaries of the episodes that ended on this step.
     pub finished: Vec<EpisodeSummary>,

@@ -1,4 +1,4 @@
-//! Random scenario generators parameterised by a bounded vector z ∈ [0,1]^d.
+//! Random scenario generators parameterised by a bounded vector z ∈ \[0,1\]^d.
 //!
 //! A generator is a deterministic map (z, seed) → scenario that always yields a valid scenario
 //! for the given env config. z carries the quantities the CEM task sampler should be able to move
@@ -21,7 +21,7 @@ pub struct ZDim {
 }
 
 impl ZDim {
-    /// Maps z ∈ [0,1] linearly onto [low, high].
+    /// Maps z ∈ \[0,1\] linearly onto \[low, high\].
     pub fn value(&self, z: f64) -> f64 {
         self.low + z * (self.high - self.low)
     }
