@@ -9,6 +9,7 @@ use crate::objectives::{Baseline, InnerLossConfig, InvalidParameter, OuterCombin
 /// A learner setting outside its range.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LearnerConfigError {
+    /// A `[learner]` field with a value out of its range or inconsistent with another.
     #[error("learner config field `{field}` = {value}: {message}")]
     Field {
         field: &'static str,

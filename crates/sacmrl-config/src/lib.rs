@@ -30,14 +30,21 @@ pub enum ConfigError {
     /// The file or text (`path`) does not parse or does not validate.
     #[error("config `{path}`: {message}")]
     Config { path: String, message: String },
+    /// A `[run]`, `[eval]` or `[model]` value out of range, or settings that do not go
+    /// together (a centralised critic with communication, ...).
     #[error("invalid config: {0}")]
     Invalid(String),
+    /// A config file (or a `base` it names) that cannot be read; `message` is the OS error's
+    /// text.
     #[error("`{path}`: {message}")]
     Io { path: String, message: String },
+    /// The `[env]` section, checked by the simulator's own validation.
     #[error(transparent)]
     Sim(#[from] sacmrl_sim::SimError),
+    /// The `[task]` and `[sampler]` sections, checked by building the scheduler.
     #[error(transparent)]
     Scheduler(#[from] sacmrl_scheduler::SchedulerError),
+    /// The `[learner]` section.
     #[error(transparent)]
     Learner(#[from] LearnerConfigError),
 }

@@ -58,20 +58,27 @@ use crate::objectives::{
 /// Errors of the learner.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
+    /// The network: weights that do not fit the model config, inputs of the wrong shape.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The losses and targets (GAE, V-trace, CVaR) given inputs they cannot use.
     #[error(transparent)]
     Objective(#[from] ObjectiveError),
+    /// libtorch itself (a device that is not there, an operation that failed).
     #[error(transparent)]
     Torch(#[from] tch::TchError),
+    /// A `[learner]` setting this learner cannot run with.
     #[error("learner config field `{field}` = {value}: {message}")]
     Config {
         field: &'static str,
         value: String,
         message: String,
     },
+    /// A batch of meta-rollouts the update cannot lay out (empty, or chunks of other shapes
+    /// than the model's).
     #[error("batch: {0}")]
     Batch(String),
+    /// `learner.ot` / `learner.json` that cannot be written or read back.
     #[error("checkpoint `{path}`: {message}")]
     Checkpoint { path: String, message: String },
     /// An update produced a non-finite loss, gradient or weight; it was undone (weights,

@@ -33,17 +33,22 @@ use sacmrl_sim::{
 /// Errors of the rollout role.
 #[derive(Debug, thiserror::Error)]
 pub enum RolloutError {
+    /// The simulator refused a scenario or a step.
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// The policy: weights that do not load, or inputs of the wrong size.
     #[error(transparent)]
     Infer(#[from] InferError),
+    /// The in-process scheduler the worker leases from.
     #[error(transparent)]
     Scheduler(#[from] SchedulerError),
+    /// A policy built for another observation size than this env config's.
     #[error("policy obs_dim {policy} does not match the environment's {env}")]
     ObsDim { policy: usize, env: usize },
     /// The task supplier cannot supply (a remote scheduler is gone, the worker shuts down).
     #[error("task supplier: {0}")]
     Supplier(String),
+    /// A `[worker]` setting out of range.
     #[error("worker config field `{field}`: {message}")]
     Config {
         field: &'static str,

@@ -31,12 +31,17 @@ use sacmrl_tshr::{ReportOutcome, TaskId, TshrConfig, TshrError, TshrSampler, Tsh
 /// Errors of the scheduler role.
 #[derive(Debug, thiserror::Error)]
 pub enum SchedulerError {
+    /// The generator: an unknown name, or a z it cannot turn into a valid scenario.
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// The TSHR sampler: its config, a non-finite score, a report it does not know.
     #[error(transparent)]
     Tshr(#[from] TshrError),
+    /// A `[task]` or `[sampler]` setting the scheduler cannot use (`episodes_per_task`, a
+    /// `fixed_z` name or value, the sampler's dimensions or table).
     #[error("task config field `{field}`: {message}")]
     Config { field: String, message: String },
+    /// A report or abandon for a task without a lease.
     #[error("task {task_id} is not leased (unknown, already reported or forgotten)")]
     NotLeased { task_id: u64 },
     /// A lease cap ([`LeaseLimits`]) would be exceeded; nothing was leased.

@@ -38,24 +38,37 @@ pub enum TrainError {
     /// messages these are).
     #[error(transparent)]
     Config(#[from] config::ConfigError),
+    /// A request that cannot be run as asked: a policy whose observation size the env config
+    /// does not give, an unknown suite family, a suite report that does not serialise.
     #[error("invalid config: {0}")]
     Invalid(String),
+    /// Reading or writing a file of the run directory (`training.csv`, figures, the run's
+    /// config); `message` is the OS error's text.
     #[error("`{path}`: {message}")]
     Io { path: String, message: String },
+    /// The simulator: a scenario or env config it refuses, or a step that failed.
     #[error(transparent)]
     Sim(#[from] sacmrl_sim::SimError),
+    /// The in-process scheduler role (TSHR sampling, leases, its saved state).
     #[error(transparent)]
     Scheduler(#[from] sacmrl_scheduler::SchedulerError),
+    /// The in-process rollout workers.
     #[error(transparent)]
     Rollout(#[from] sacmrl_rollout::RolloutError),
+    /// The tch learner: building it, an update, saving or loading its state.
     #[error(transparent)]
     Learner(#[from] sacmrl_learner::learner::LearnerError),
+    /// A policy file (`policy.sacmrlw`) that does not read back.
     #[error(transparent)]
     Infer(#[from] sacmrl_infer::InferError),
+    /// Drawing a figure (path diagrams, training curves).
     #[error(transparent)]
     Render(#[from] sacmrl_render::RenderError),
+    /// A checkpoint directory that cannot be written, verified or restored (missing or
+    /// damaged files, a config that contradicts the run's).
     #[error("checkpoint `{path}`: {message}")]
     Checkpoint { path: String, message: String },
+    /// A worker thread of `sacmrl train --in-process` ended with an error or a panic.
     #[error("a rollout worker thread stopped: {0}")]
     Worker(String),
     /// A [`driver::WeightsSink`] could not publish a policy version.
