@@ -18,7 +18,7 @@ pub mod logging;
 pub mod net;
 pub mod security;
 
-pub use logging::{LOG_FORMAT_ENV, LogArgs, LogFormat, init_tracing, log_format};
+pub use logging::{LOG_FORMAT_ENV, LogArgs, LogFormat, init_tracing, pass_log_format};
 
 use std::net::SocketAddr;
 use std::path::Path;

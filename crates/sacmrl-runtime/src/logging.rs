@@ -52,9 +52,11 @@ pub struct LogArgs {
 
 static FORMAT: OnceLock<LogFormat> = OnceLock::new();
 
-/// The format this process logs in (text until [`init_tracing`] ran).
-pub fn log_format() -> LogFormat {
-    FORMAT.get().copied().unwrap_or_default()
+/// Makes the child process `cmd` log in the format this process logs in (text until
+/// [`init_tracing`] ran), through [`LOG_FORMAT_ENV`].
+pub fn pass_log_format(cmd: &mut std::process::Command) -> &mut std::process::Command {
+    let format = FORMAT.get().copied().unwrap_or_default();
+    cmd.env(LOG_FORMAT_ENV, format.label())
 }
 
 /// Logs to stderr, filtered by `RUST_LOG` (default `info`), with `role` on every line. The first
@@ -82,13 +84,13 @@ pub fn init_tracing(role: &'static str, format: LogFormat) {
 
 /// tracing-subscriber's full text format (without the target), after `role` and a space.
 #[derive(Debug)]
-pub struct RoleText {
+struct RoleText {
     role: &'static str,
     inner: format::Format<format::Full, SystemTime>,
 }
 
 impl RoleText {
-    pub fn new(role: &'static str) -> Self {
+    fn new(role: &'static str) -> Self {
         Self {
             role,
             inner: format::Format::default().with_target(false),
@@ -114,8 +116,8 @@ where
 
 /// One JSON object per event (the keys are in the module docs).
 #[derive(Debug)]
-pub struct RoleJson {
-    pub role: &'static str,
+struct RoleJson {
+    role: &'static str,
 }
 
 impl<S, N> FormatEvent<S, N> for RoleJson

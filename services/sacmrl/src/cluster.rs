@@ -174,17 +174,12 @@ fn wait_or_kill(child: &mut Child, timeout: Duration) {
 }
 
 /// Gives a child process `security` through environment variables (file paths, never token
-/// values), removes token values the supervisor's own environment may hold, and passes on the
-/// supervisor's log format.
+/// values) and removes token values the supervisor's own environment may hold.
 fn with_security(cmd: &mut Command, security: &sacmrl_runtime::security::SecurityArgs) {
     for k in sacmrl_runtime::security::SecurityArgs::ENV {
         cmd.env_remove(k);
     }
     cmd.envs(security.to_env());
-    cmd.env(
-        sacmrl_runtime::LOG_FORMAT_ENV,
-        sacmrl_runtime::log_format().label(),
-    );
 }
 
 fn log_file(dir: &Path, name: &str) -> Result<std::fs::File> {
@@ -207,6 +202,7 @@ impl Workers {
         let mut cmd = Command::new(&self.exe);
         cmd.arg("worker").args(to_argv(&cli)?);
         with_security(&mut cmd, &self.security);
+        sacmrl_runtime::pass_log_format(&mut cmd);
         let log = log_file(&self.log_dir, &format!("worker-{id}"))?;
         let child = cmd
             .stdin(Stdio::null())
@@ -351,6 +347,7 @@ fn start_service(
     let log = log_file(log_dir, name)?;
     let mut cmd = Command::new(exe);
     with_security(&mut cmd, security);
+    sacmrl_runtime::pass_log_format(&mut cmd);
     let mut child = cmd
         .arg(name)
         .args(argv)

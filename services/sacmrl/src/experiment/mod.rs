@@ -464,13 +464,8 @@ impl Plan {
             // The command first, so a log says what ran (and whether a run was resumed).
             writeln!(log, "$ sacmrl {}", args.join(" "))
                 .with_context(|| format!("writing {}", log_path.display()))?;
-            let status = Command::new(&self.exe)
-                .args(&args)
+            let status = sacmrl_runtime::pass_log_format(Command::new(&self.exe).args(&args))
                 .env("OMP_NUM_THREADS", self.torch_threads.to_string())
-                .env(
-                    sacmrl_runtime::LOG_FORMAT_ENV,
-                    sacmrl_runtime::log_format().label(),
-                )
                 .stdin(Stdio::null())
                 .stdout(log.try_clone()?)
                 .stderr(log)
